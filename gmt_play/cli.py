@@ -1,0 +1,33 @@
+"""`gmt-play` command line. Each command group registers itself; heavy imports happen on use."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from gmt_play.motion import cli as motion_cli
+    from gmt_play.robot import cli as robot_cli
+    from gmt_play.viewer import cli as view_cli
+
+    parser = argparse.ArgumentParser(prog="gmt-play", description="General Motion Tracking for the Unitree G1")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for register in (robot_cli.register, motion_cli.register, view_cli.register):
+        register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (ValueError, FileNotFoundError, KeyError) as err:
+        print(f"gmt-play: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

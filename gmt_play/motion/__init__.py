@@ -1,0 +1,6 @@
+"""Motions: the `Motion` type, file formats, the batched `MotionLib`, datasets."""
+
+from gmt_play.motion.errors import MotionFormatError
+from gmt_play.motion.motion import JOINT_SETS, Motion, concatenate, cut, resample, sample, to_dof
+
+__all__ = ["MotionFormatError", "JOINT_SETS", "Motion", "concatenate", "cut", "resample", "sample", "to_dof"]
