@@ -116,20 +116,26 @@ def to_axis_angle(q: np.ndarray) -> np.ndarray:
 
 
 def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Spherical interpolation; t broadcasts against a[..., :1]."""
-    t = np.asarray(t)
-    if t.ndim == a.ndim - 1:
-        t = t[..., None]
-    dot = np.sum(a * b, axis=-1, keepdims=True)
-    b = np.where(dot < 0, -b, b)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    """Spherical interpolation of unit quaternions; t has a's shape without the last axis.
+
+    Weights are computed on scalars and applied once, which keeps the batched hot path cheap.
+    """
+    t = np.asarray(t, dtype=a.dtype)
+    if t.ndim == a.ndim:
+        t = t[..., 0]
+    dot = np.einsum("...i,...i->...", a, b)
+    sign = np.where(dot < 0, -1.0, 1.0).astype(a.dtype)
+    dot = np.minimum(np.abs(dot), 1.0)
+    theta = np.arccos(dot)
     sin_theta = np.sin(theta)
     near = sin_theta < 1e-6
-    safe = np.where(near, 1.0, sin_theta)
-    wa = np.where(near, 1 - t, np.sin((1 - t) * theta) / safe)
-    wb = np.where(near, t, np.sin(t * theta) / safe)
-    return normalize(wa * a + wb * b)
+    inv = 1.0 / np.where(near, 1.0, sin_theta)
+    wa = np.where(near, 1 - t, np.sin((1 - t) * theta) * inv)
+    wb = np.where(near, t, np.sin(t * theta) * inv) * sign
+    out = a * wa[..., None]
+    out += b * wb[..., None]
+    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    return out
 
 
 def angular_velocity(q: np.ndarray, fps: float) -> np.ndarray:

@@ -80,17 +80,46 @@ class MotionLib:
         self.start = np.concatenate([[0], np.cumsum(self.num_frames)[:-1]]).astype(np.int64)
         vel = [reference_velocities(m, smooth_window) for m in self.motions]
 
-        def cat(key_or_fn):
-            return np.concatenate([key_or_fn(m, v) for m, v in zip(self.motions, vel)]).astype(dtype)
+        def cat(fn):
+            return np.concatenate([fn(m, v) for m, v in zip(self.motions, vel)]).astype(dtype)
 
-        self.root_pos = cat(lambda m, v: m.root_pos)
+        nj, nk = robot.nj, len(robot.key_body_ids)
+        # Two packed row-major blocks so a query is two row gathers: quantities that are blended
+        # between neighbouring frames, and velocities, which are taken from the earlier frame.
+        self._blend = cat(
+            lambda m, v: np.concatenate(
+                [m.root_pos, m.joint_pos, body_positions(robot, m).reshape(m.num_frames, -1)], axis=1
+            )
+        )
+        self._vel = cat(lambda m, v: np.concatenate([v["root_lin_vel"], v["root_ang_vel"], v["joint_vel"]], axis=1))
         self.root_quat = cat(lambda m, v: m.root_quat_wxyz)
-        self.joint_pos = cat(lambda m, v: m.joint_pos)
-        self.root_lin_vel = cat(lambda m, v: v["root_lin_vel"])
-        self.root_ang_vel = cat(lambda m, v: v["root_ang_vel"])
-        self.joint_vel = cat(lambda m, v: v["joint_vel"])
-        self.key_body_pos = cat(lambda m, v: body_positions(robot, m))
+        self._nj, self._nk = nj, nk
         self.dtype = dtype
+
+    # Views into the packed blocks, per quantity (frames x dims).
+    @property
+    def root_pos(self) -> np.ndarray:
+        return self._blend[:, :3]
+
+    @property
+    def joint_pos(self) -> np.ndarray:
+        return self._blend[:, 3 : 3 + self._nj]
+
+    @property
+    def key_body_pos(self) -> np.ndarray:
+        return self._blend[:, 3 + self._nj :].reshape(-1, self._nk, 3)
+
+    @property
+    def root_lin_vel(self) -> np.ndarray:
+        return self._vel[:, :3]
+
+    @property
+    def root_ang_vel(self) -> np.ndarray:
+        return self._vel[:, 3:6]
+
+    @property
+    def joint_vel(self) -> np.ndarray:
+        return self._vel[:, 6:]
 
     @property
     def num_clips(self) -> int:
@@ -120,16 +149,24 @@ class MotionLib:
         is slerped, velocities come from the earlier frame (GMT's convention).
         """
         i0, i1, a = self.frame_index(clip_ids, times, loop)
-        a1 = a[..., None]
-        b1 = 1 - a1
+        shape = i0.shape
+        i0, i1, a = i0.ravel(), i1.ravel(), a.ravel()
+        x = self._blend.take(i0, axis=0)
+        x1 = self._blend.take(i1, axis=0)
+        x1 -= x  # in place: x + a * (x1 - x), avoiding temporaries on the hot path
+        x1 *= a[:, None]
+        x += x1
+        v = self._vel.take(i0, axis=0)
+        q = quat.slerp(self.root_quat.take(i0, axis=0), self.root_quat.take(i1, axis=0), a)
+        nj, nk = self._nj, self._nk
         return MotionState(
-            root_pos=self.root_pos[i0] * b1 + self.root_pos[i1] * a1,
-            root_quat_wxyz=quat.slerp(self.root_quat[i0], self.root_quat[i1], a).astype(self.dtype),
-            joint_pos=self.joint_pos[i0] * b1 + self.joint_pos[i1] * a1,
-            root_lin_vel=self.root_lin_vel[i0],
-            root_ang_vel=self.root_ang_vel[i0],
-            joint_vel=self.joint_vel[i0],
-            key_body_pos=self.key_body_pos[i0] * b1[..., None] + self.key_body_pos[i1] * a1[..., None],
+            root_pos=x[:, :3].reshape(shape + (3,)),
+            root_quat_wxyz=q.reshape(shape + (4,)),
+            joint_pos=x[:, 3 : 3 + nj].reshape(shape + (nj,)),
+            root_lin_vel=v[:, :3].reshape(shape + (3,)),
+            root_ang_vel=v[:, 3:6].reshape(shape + (3,)),
+            joint_vel=v[:, 6:].reshape(shape + (nj,)),
+            key_body_pos=x[:, 3 + nj :].reshape(shape + (nk, 3)),
         )
 
     def sample_times(self, rng: np.random.Generator, clip_ids: np.ndarray) -> np.ndarray:

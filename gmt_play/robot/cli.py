@@ -24,7 +24,7 @@ def register(sub) -> None:
     exp.add_argument("--preset", default=None, help="control preset (gmt, mjlab); default: the variant's own")
     exp.add_argument("--actuators", choices=["motor", "position", "none"], default=None)
     exp.add_argument("--meshes", default=None, help="include Unitree mesh visuals from this folder")
-    exp.add_argument("--self-collision", action="store_true")
+    exp.add_argument("--self-collision", action=argparse.BooleanOptionalAction, default=None)
     exp.add_argument("--no-floor", action="store_true")
     exp.set_defaults(func=_export)
     info = robot.add_parser("info", help="joints, bodies, masses, key bodies, presets")

@@ -27,7 +27,7 @@ class ModelOptions:
     preset: str | None = None  # None: the variant's own preset (gmt for 23-DoF, mjlab for 29-DoF)
     actuators: str | None = None  # "motor", "position" or "none"; None: the preset's choice
     meshes: str | None = None  # folder of Unitree STL meshes for visuals; None: $GMT_PLAY_G1_MESHES
-    self_collision: bool = False
+    self_collision: bool | None = None  # None: the preset's choice
     floor: bool = True
 
     def resolved_preset(self) -> ControlPreset:
@@ -77,8 +77,9 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
     root = ET.Element("mujoco", model=f"gmt_play_{opts.variant}")
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     ET.SubElement(
-        root, "option", timestep=f"{preset.physics_dt:g}", integrator=preset.integrator, cone="pyramidal"
-    )
+        root, "option", timestep=f"{preset.physics_dt:g}", integrator=preset.integrator, cone="pyramidal",
+        solver=preset.solver, iterations=str(preset.iterations), ls_iterations=str(preset.ls_iterations),
+    )  # fmt: skip
     ET.SubElement(root, "size", memory="10M")
     visual = ET.SubElement(root, "visual")
     ET.SubElement(visual, "global", azimuth="-140", elevation="-20", offwidth="1280", offheight="720")
@@ -96,7 +97,8 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
     ET.SubElement(
         default, "joint", damping=f"{preset.passive_damping:g}", frictionloss=f"{preset.frictionloss:g}"
     )
-    contype, conaff = _ROBOT_BITS[opts.self_collision]
+    self_collision = preset.self_collision if opts.self_collision is None else opts.self_collision
+    contype, conaff = _ROBOT_BITS[self_collision]
     world = ET.SubElement(root, "worldbody")
     if opts.floor:
         ET.SubElement(world, "light", pos="0 0 3", dir="0 0 -1", directional="true")
@@ -124,7 +126,7 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
             limit = per_joint["torque_limit"].get(link.joint)
             if limit is not None:
                 joint.set("actuatorfrcrange", f"{-limit:g} {limit:g}")
-        _add_geoms(body, link.name, mesh_dir, contype, conaff)
+        _add_geoms(body, link.name, mesh_dir, contype, conaff, preset.foot_friction)
         if link.name == "pelvis":
             ET.SubElement(body, "site", name=g1.IMU_SITE, pos=_f(g1.IMU_POS), size="0.01")
         if link.name == "torso_link":
@@ -132,11 +134,11 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
     for hand, offset in g1.HAND_OFFSETS.items():
         parent = bodies[hand.replace("rubber_hand", "wrist_yaw_link")]
         bodies[hand] = ET.SubElement(parent, "body", name=hand, pos=_f(offset))
-        _add_geoms(bodies[hand], hand, mesh_dir, contype, conaff)
+        _add_geoms(bodies[hand], hand, mesh_dir, contype, conaff, preset.foot_friction)
     for name, body, offset in g1.KEY_BODIES:
         ET.SubElement(bodies[body], "site", name=f"key_{name}", pos=_f(offset), size="0.02", rgba="1 0.4 0 0.8", group="4")
 
-    if opts.self_collision:
+    if self_collision:
         contact = ET.SubElement(root, "contact")
         for a, b in g1.SELF_COLLISION_EXCLUDE:
             ET.SubElement(contact, "exclude", body1=a, body2=b)
@@ -172,11 +174,17 @@ def _link_of(joint: str) -> str:
     return next(link.name for link in g1.LINKS if link.joint == joint)
 
 
-def _add_geoms(body: ET.Element, link: str, mesh_dir: Path | None, contype: int, conaff: int) -> None:
+def _add_geoms(
+    body: ET.Element, link: str, mesh_dir: Path | None, contype: int, conaff: int, foot_friction: float
+) -> None:
+    # Feet get full frictional contacts and win the contact-parameter mix (priority); other body
+    # parts touch the ground frictionlessly (condim 1), as in mjlab's G1.
+    foot = link in g1.FOOT_BODIES
+    contact = {"condim": "3", "priority": "1", "friction": f"{foot_friction:g}"} if foot else {"condim": "1"}
     color = _COLORS["dark"] if any(k in link for k in ("pelvis", "ankle_roll", "hip_pitch")) else _COLORS["light"]
     for kind, size, place in g1.COLLISION.get(link, []):
         _geom(body, kind, size, place, contype=str(contype), conaffinity=str(conaff), group="3",
-              rgba=_COLORS["collision"], density="0")  # fmt: skip
+              rgba=_COLORS["collision"], density="0", **contact)  # fmt: skip
         if mesh_dir is None:  # primitive visuals: the collision shapes, drawn opaque
             _geom(body, kind, size, place, contype="0", conaffinity="0", group="2", rgba=color, density="0")
     if mesh_dir is not None:

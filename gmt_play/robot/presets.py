@@ -33,6 +33,11 @@ class ControlPreset:
     passive_damping: float = 0.0
     frictionloss: float = 0.0
     integrator: str = "implicitfast"
+    self_collision: bool = False
+    foot_friction: float = 1.0
+    solver: str = "Newton"
+    iterations: int = 10
+    ls_iterations: int = 20
     notes: str = field(default="", compare=False)
 
     @property
@@ -79,6 +84,8 @@ GMT = ControlPreset(
     passive_damping=2.0,
     frictionloss=0.2,
     integrator="Euler",
+    solver="PGS",
+    iterations=50,
     notes="GMT release sim2sim: torque = kp(target-q) - kd*qdot at 1 kHz, clipped; policy at 50 Hz.",
 )
 
@@ -135,6 +142,8 @@ MJLAB = ControlPreset(
     decimation=4,
     actuator="position",
     integrator="implicitfast",
+    self_collision=True,
+    foot_friction=0.6,
     notes="mjlab G1: position actuators, armature from motor formulas, action scale 0.25*effort/kp.",
 )
 
