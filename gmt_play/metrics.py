@@ -1,0 +1,147 @@
+"""Tracking metrics (GMT's definitions) per policy step and aggregated over steps and clips.
+
+Per step, over the 9 key bodies and the joints:
+  E_mpkpe (mm)     mean L2 distance of key bodies, each relative to its own root and rotated into
+                   its own heading (yaw-only) frame;
+  E_mpjpe (rad)    mean absolute joint-angle difference;
+  E_vel (m/s)      L2 norm of the root linear-velocity difference, each in its own heading frame;
+  E_yaw_vel (rad/s) absolute difference of root yaw rates;
+  global MPKPE (mm) mean L2 distance of key bodies in the world frame (PHC-style).
+A clip fails when the robot falls (pelvis below 0.3 m or torso tilt beyond 60 deg) or the mean
+key-body error exceeds 0.5 m; completion is the fraction of the clip tracked before failure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from gmt_play import quat
+
+METRIC_KEYS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
+
+
+def local_key_bodies(key_pos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+    """(..., K, 3) key bodies relative to the root in the root's heading frame."""
+    heading = quat.yaw_quat(root_quat)[..., None, :]
+    rel = key_pos - root_pos[..., None, :]
+    return quat.rotate_inv(np.broadcast_to(heading, rel.shape[:-1] + (4,)), rel)
+
+
+def heading_velocity(lin_vel: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
+    return quat.rotate_inv(quat.yaw_quat(root_quat), lin_vel)
+
+
+@dataclass
+class StepErrors:
+    """Arrays of shape (S,) — one value per policy step."""
+
+    E_mpkpe: np.ndarray
+    E_mpjpe: np.ndarray
+    E_vel: np.ndarray
+    E_yaw_vel: np.ndarray
+    global_mpkpe: np.ndarray
+
+
+def step_errors(
+    robot_key: np.ndarray,
+    ref_key: np.ndarray,
+    robot_root_pos: np.ndarray,
+    ref_root_pos: np.ndarray,
+    robot_root_quat: np.ndarray,
+    ref_root_quat: np.ndarray,
+    robot_joints: np.ndarray,
+    ref_joints: np.ndarray,
+    robot_lin_vel: np.ndarray,
+    ref_lin_vel: np.ndarray,
+    robot_yaw_rate: np.ndarray,
+    ref_yaw_rate: np.ndarray,
+) -> StepErrors:
+    """All inputs carry a leading step axis; velocities are world frame, yaw rates in rad/s."""
+    local_r = local_key_bodies(robot_key, robot_root_pos, robot_root_quat)
+    local_g = local_key_bodies(ref_key, ref_root_pos, ref_root_quat)
+    vel_r = heading_velocity(robot_lin_vel, robot_root_quat)
+    vel_g = heading_velocity(ref_lin_vel, ref_root_quat)
+    return StepErrors(
+        E_mpkpe=np.linalg.norm(local_r - local_g, axis=-1).mean(axis=-1) * 1000.0,
+        E_mpjpe=np.abs(robot_joints - ref_joints).mean(axis=-1),
+        E_vel=np.linalg.norm(vel_r - vel_g, axis=-1),
+        E_yaw_vel=np.abs(np.asarray(robot_yaw_rate) - np.asarray(ref_yaw_rate)),
+        global_mpkpe=np.linalg.norm(robot_key - ref_key, axis=-1).mean(axis=-1) * 1000.0,
+    )
+
+
+@dataclass(frozen=True)
+class FailureRule:
+    min_pelvis_height: float = 0.3  # m
+    max_tilt: float = np.deg2rad(60.0)  # rad, torso tilt from vertical
+    max_key_body_error: float = 0.5  # m, mean global key-body distance
+
+
+def tilt_angle(body_quat: np.ndarray) -> np.ndarray:
+    """Angle between the body's z axis and world up."""
+    up = quat.rotate(body_quat, np.broadcast_to([0.0, 0.0, 1.0], body_quat.shape[:-1] + (3,)))
+    return np.arccos(np.clip(up[..., 2], -1.0, 1.0))
+
+
+def failure_reason(pelvis_z: float, torso_quat: np.ndarray, key_err_m: float, rule: FailureRule) -> str | None:
+    if not np.isfinite(pelvis_z):
+        return "diverged"
+    if pelvis_z < rule.min_pelvis_height:
+        return f"fall: pelvis below {rule.min_pelvis_height:.2f} m"
+    if float(tilt_angle(torso_quat)) > rule.max_tilt:
+        return f"fall: torso tilt beyond {np.rad2deg(rule.max_tilt):.0f} deg"
+    if key_err_m > rule.max_key_body_error:
+        return f"tracking: mean key-body error above {rule.max_key_body_error:.2f} m"
+    return None
+
+
+@dataclass
+class SafetyStats:
+    """What a user checks before hardware."""
+
+    torque_limit_share: float  # share of steps where any joint torque is at its limit
+    joint_limit_share: float  # share of steps where any joint is within margin of its range
+    foot_slip: float  # mean horizontal speed of feet in contact (m/s)
+
+
+def safety_stats(
+    torques: np.ndarray,
+    torque_limits: np.ndarray,
+    joints: np.ndarray,
+    joint_ranges: np.ndarray,
+    foot_speed: np.ndarray,
+    foot_contact: np.ndarray,
+    torque_tol: float = 0.99,
+    joint_margin: float = 0.01,
+) -> SafetyStats:
+    at_torque = np.any(np.abs(torques) >= torque_tol * torque_limits, axis=-1)
+    at_joint = np.any((joints <= joint_ranges[:, 0] + joint_margin) | (joints >= joint_ranges[:, 1] - joint_margin), axis=-1)
+    contact = foot_contact.astype(bool)
+    slip = float(foot_speed[contact].mean()) if contact.any() else 0.0
+    return SafetyStats(float(at_torque.mean()), float(at_joint.mean()), slip)
+
+
+def summarize(errors: StepErrors, valid: np.ndarray | None = None) -> dict[str, float]:
+    """Mean of each metric over the (valid) steps."""
+    out = {}
+    for key, values in asdict(errors).items():
+        v = np.asarray(values)
+        if valid is not None:
+            v = v[valid]
+        out[key] = float(v.mean()) if v.size else float("nan")
+    return out
+
+
+def aggregate(clips: list[dict[str, float]]) -> dict[str, float]:
+    """Mean over clips of each per-clip mean (the paper's reporting)."""
+    keys = [k for k in METRIC_KEYS + ("completion", "success") if any(k in c for c in clips)]
+    return {k: float(np.nanmean([float(c[k]) for c in clips if k in c])) for k in keys}
+
+
+def top_percentile_curve(values: np.ndarray, percentiles: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Error at the top-p% of clips (the paper's figure): p from 0 to 100 and the error there."""
+    percentiles = np.linspace(0, 100, 101) if percentiles is None else percentiles
+    v = np.sort(np.asarray(values))[::-1]
+    return percentiles, np.percentile(v, 100 - percentiles) if v.size else np.full_like(percentiles, np.nan)
