@@ -129,3 +129,13 @@ def test_fk_matches_local_body_pos_in_gmt_pickles(robot23, clip):
     theirs = m.body_pos[:, [m.body_names.index(n) for n in shared]]
     err = np.linalg.norm(ours - theirs, axis=-1)
     assert err.max() < 0.03, f"max FK difference {err.max() * 1000:.1f} mm"
+
+
+def test_reuse_buffers_give_the_same_values(robot23):
+    lib = MotionLib([synthetic(name="a"), synthetic(frames=61, name="b")], robot23)
+    ids = np.array([0, 1, 0, 1])
+    times = np.array([0.1, 0.7, 1.3, 1.9])[:, None] + 0.02 * np.arange(5)
+    fresh = lib.query(ids, times)
+    reused = lib.query(ids, times, reuse=True)
+    for field in ("root_pos", "root_quat_wxyz", "joint_pos", "joint_vel", "key_body_pos"):
+        np.testing.assert_array_equal(getattr(fresh, field), getattr(reused, field))

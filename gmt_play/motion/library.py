@@ -94,6 +94,7 @@ class MotionLib:
         self._vel = cat(lambda m, v: np.concatenate([v["root_lin_vel"], v["root_ang_vel"], v["joint_vel"]], axis=1))
         self.root_quat = cat(lambda m, v: m.root_quat_wxyz)
         self._nj, self._nk = nj, nk
+        self._work: tuple[np.ndarray, ...] | None = None
         self.dtype = dtype
 
     # Views into the packed blocks, per quantity (frames x dims).
@@ -142,21 +143,32 @@ class MotionLib:
         base = self.start[clip_ids]
         return base + f0, base + f1, alpha
 
-    def query(self, clip_ids, times, loop: bool = True) -> MotionState:
+    def query(self, clip_ids, times, loop: bool = True, reuse: bool = False) -> MotionState:
         """Reference state at `times` (N,) or (N, H) for clips `clip_ids` (N,).
 
         Positions and joints are blended linearly between neighbouring frames, the root rotation
         is slerped, velocities come from the earlier frame (GMT's convention).
+        With `reuse`, the result lives in buffers owned by the library and is overwritten by the
+        next `reuse` query: it skips allocating (and page-faulting) tens of MB per call.
         """
         i0, i1, a = self.frame_index(clip_ids, times, loop)
         shape = i0.shape
         i0, i1, a = i0.ravel(), i1.ravel(), a.ravel()
-        x = self._blend.take(i0, axis=0)
-        x1 = self._blend.take(i1, axis=0)
-        x1 -= x  # in place: x + a * (x1 - x), avoiding temporaries on the hot path
-        x1 *= a[:, None]
-        x += x1
-        v = self._vel.take(i0, axis=0)
+        n = i0.size
+        if reuse:
+            if self._work is None or self._work[0].shape[0] != n:
+                self._work = tuple(np.empty((n, arr.shape[1]), self.dtype) for arr in (self._blend, self._blend, self._vel))
+            x, x1, v = self._work
+        else:
+            x, x1, v = (np.empty((n, arr.shape[1]), self.dtype) for arr in (self._blend, self._blend, self._vel))
+        # mode="clip" lets numpy write straight into `out` (mode="raise" buffers a copy first);
+        # indices are in range by construction.
+        self._blend.take(i0, axis=0, out=x, mode="clip")
+        self._blend.take(i1, axis=0, out=x1, mode="clip")
+        np.subtract(x1, x, out=x1)  # x + a * (x1 - x), in place
+        np.multiply(x1, a[:, None], out=x1)
+        np.add(x, x1, out=x)
+        self._vel.take(i0, axis=0, out=v, mode="clip")
         q = quat.slerp(self.root_quat.take(i0, axis=0), self.root_quat.take(i1, axis=0), a)
         nj, nk = self._nj, self._nk
         return MotionState(
