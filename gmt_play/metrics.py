@@ -117,7 +117,9 @@ def safety_stats(
     joint_margin: float = 0.01,
 ) -> SafetyStats:
     at_torque = np.any(np.abs(torques) >= torque_tol * torque_limits, axis=-1)
-    at_joint = np.any((joints <= joint_ranges[:, 0] + joint_margin) | (joints >= joint_ranges[:, 1] - joint_margin), axis=-1)
+    at_joint = np.any(
+        (joints <= joint_ranges[:, 0] + joint_margin) | (joints >= joint_ranges[:, 1] - joint_margin), axis=-1
+    )
     contact = foot_contact.astype(bool)
     slip = float(foot_speed[contact].mean()) if contact.any() else 0.0
     return SafetyStats(float(at_torque.mean()), float(at_joint.mean()), slip)

@@ -1,0 +1,1 @@
+"""Batch evaluation of a policy over many clips: parallel runs, reports, robustness sweeps."""

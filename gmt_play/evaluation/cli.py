@@ -1,0 +1,64 @@
+"""`gmt-play eval`: many clips, parallel workers, reports, robustness sweeps."""
+
+from __future__ import annotations
+
+
+def register(sub) -> None:
+    from gmt_play.sim.cli import add_disturbance_args, add_policy_args
+
+    p = sub.add_parser("eval", help="evaluate a policy over many motions; writes report.json/csv/html")
+    add_policy_args(p)
+    p.add_argument("--motions", nargs="*", default=[], help="motion files, folders or manifests")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--duration", type=float, default=None, help="cap each clip at this many seconds")
+    p.add_argument("--sweep", nargs="*", default=[], help="name=start:stop:count (friction, mass, delay, push, motor)")
+    add_disturbance_args(p)
+    p.set_defaults(func=_eval)
+
+
+def expand_motions(paths: list[str]) -> list[str]:
+    from pathlib import Path
+
+    out: list[str] = []
+    for p in paths:
+        path = Path(p)
+        if path.is_dir() or path.suffix in (".toml", ".json"):
+            from gmt_play.motion.dataset import load_dataset
+
+            out.extend(str(e.path) for e in load_dataset(path))
+        else:
+            out.append(str(path))
+    return out
+
+
+def _eval(args) -> int:
+    import time
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from gmt_play.evaluation.report import write_reports
+    from gmt_play.evaluation.runner import EvalJob, EvalSetup, apply_setting, parse_sweep, run_jobs
+    from gmt_play.sim.cli import options_from_args
+
+    setup = EvalSetup(args.policy, args.config, args.spec, args.robot_xml, args.fps)
+    motions: list[str | None] = expand_motions(args.motions) or [None]
+    base = options_from_args(args, args.duration)
+    jobs = [EvalJob(i, m, base) for i, m in enumerate(motions)]
+    for name, values in parse_sweep(args.sweep).items():
+        for v in values:
+            for m in motions:
+                jobs.append(EvalJob(len(jobs), m, apply_setting(base, name, v), label=f"{name}={v:g}"))
+    t0 = time.perf_counter()
+    results = run_jobs(setup, jobs, workers=args.workers)
+    wall = time.perf_counter() - t0
+    config = {**asdict(setup), "options": base.to_dict(), "workers": args.workers, "sweep": args.sweep,
+              "wall_s": wall, "clips_per_min": len(jobs) / wall * 60}  # fmt: skip
+    report = write_reports(Path(args.out), results, config)
+    agg = report["aggregate"]
+    print(
+        f"{len(jobs)} runs in {wall:.1f} s; success {agg.get('success', 0):.0%}, "
+        f"E_mpkpe {agg.get('E_mpkpe', float('nan')):.1f} mm, E_mpjpe {agg.get('E_mpjpe', float('nan')):.4f} rad"
+    )
+    print(f"reports in {args.out}/report.(json|csv|html)")
+    return 0

@@ -1,0 +1,325 @@
+"""The sim-to-sim loop: MuJoCo at the policy's physics rate, PD at every physics step, the policy
+at its control rate, observations from a spec, and termination with a stated reason.
+
+PD: with MuJoCo position actuators (the built-in model) the law torque = kp(target - q) - kd·qdot,
+clipped to the torque limit, is evaluated by MuJoCo itself at every physics step; for models with
+plain motors (e.g. GMT's g1.xml) the same law is computed here before every mj_step.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from gmt_play import quat
+from gmt_play.metrics import failure_reason
+from gmt_play.motion.kinematics import _lowest
+from gmt_play.obs.context import ObsContext, Reference
+from gmt_play.obs.spec import ObsBuilder
+from gmt_play.policy.load import LoadedPolicy
+from gmt_play.robot.mjcf import ModelOptions
+from gmt_play.robot.robot import Robot, load_robot
+from gmt_play.sim.imu import ImuReader
+from gmt_play.sim.options import SimOptions
+
+
+@dataclass
+class StepRecord:
+    """Everything one policy step produced (see `gmt-play play --dump`)."""
+
+    time: float
+    motion_time: float
+    qpos: np.ndarray
+    qvel: np.ndarray
+    imu_quat: np.ndarray
+    imu_gyro: np.ndarray
+    obs: np.ndarray
+    action: np.ndarray
+    gating: np.ndarray | None
+    ref_dof_pos: np.ndarray
+    ref_root_pos: np.ndarray
+    ref_root_quat: np.ndarray
+    ref_lin_vel: np.ndarray
+    ref_yaw_rate: float
+    ref_key_body: np.ndarray
+    key_body: np.ndarray
+    root_lin_vel: np.ndarray  # world
+    yaw_rate: float
+    torque: np.ndarray  # mean applied joint torque over the control period
+    foot_speed: np.ndarray  # (2,) horizontal speed of each foot
+    foot_contact: np.ndarray  # (2,) bool
+
+
+@dataclass
+class Episode:
+    records: list[StepRecord] = field(default_factory=list)
+    reason: str = "end of motion"
+    failed: bool = False
+    planned_steps: int = 0
+
+    @property
+    def completion(self) -> float:
+        return min(1.0, len(self.records) / max(self.planned_steps, 1))
+
+    def stack(self, key: str) -> np.ndarray:
+        return np.stack([getattr(r, key) for r in self.records])
+
+
+def build_robot(loaded: LoadedPolicy, robot_xml: str | None = None) -> Robot:
+    cfg = loaded.config
+    xml = robot_xml or cfg.robot_xml
+    if xml:
+        return load_robot(cfg.robot_variant, xml)
+    return load_robot(
+        cfg.robot_variant, options=ModelOptions(variant=cfg.robot_variant, preset=cfg.preset, actuators="position")
+    )
+
+
+class Simulator:
+    """One robot, one policy, one reference. `reset()` then `step()` until it returns None."""
+
+    def __init__(self, loaded: LoadedPolicy, reference: Reference, robot: Robot, options: SimOptions | None = None):
+        self.loaded, self.reference, self.robot = loaded, reference, robot
+        self.options = options or SimOptions()
+        cfg = loaded.config
+        self.cfg = cfg
+        self.model = robot.model
+        self.model.opt.timestep = cfg.physics_dt
+        self.data = mujoco.MjData(self.model)
+        names = list(cfg.joint_names)
+        missing = [n for n in names if n not in robot.joint_names]
+        if missing:
+            raise ValueError(f"policy joints {missing} are not in the robot ({robot.source})")
+        idx = [robot.joint_names.index(n) for n in names]
+        self.qadr = robot.qpos_adr[idx]
+        self.vadr = robot.dof_adr[idx]
+        self.jrange = robot.joint_ranges[idx]
+        self.default = np.asarray(cfg.default_pos, dtype=np.float64)
+        self.kp = np.asarray(cfg.kp, dtype=np.float64)
+        self.kd = np.asarray(cfg.kd, dtype=np.float64)
+        self.tau_max = np.asarray(cfg.torque_limit, dtype=np.float64)
+        self.scale = np.asarray(cfg.action_scale, dtype=np.float64)
+        self.builder = ObsBuilder(loaded.spec, len(names), len(names))
+        self.imu = ImuReader(self.model)
+        self.actuator_ids, self.position_mode = self._actuators(names)
+        self._apply_randomisation()
+        self.control_dt = cfg.control_dt
+        delay_steps = int(round(self.options.action_delay / cfg.physics_dt))
+        self._delay = delay_steps
+        self._torso = self.model.body("torso_link").id
+        self._pelvis = self.model.body("pelvis").id
+        self._feet = np.array([self.model.body(b).id for b in ("left_ankle_roll_link", "right_ankle_roll_link")])
+        self._collision_geoms = np.nonzero((self.model.geom_bodyid > 0) & (self.model.geom_contype > 0))[0]
+        self._anchor_bodies = sorted(
+            {t.params.get("body", "torso_link") for t in _all_terms(loaded.spec) if t.term.startswith("motion_anchor")}
+        )
+        self._rng = np.random.default_rng(self.options.seed)
+        self.reset()
+
+    # -- set-up ------------------------------------------------------------------------------------
+
+    def _actuators(self, names: list[str]) -> tuple[np.ndarray, bool]:
+        m = self.model
+        by_joint = {}
+        for a in range(m.nu):
+            if m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+                by_joint[m.joint(m.actuator_trnid[a, 0]).name] = a
+        missing = [n for n in names if n not in by_joint]
+        if missing:
+            raise ValueError(f"robot model {self.robot.source} has no actuator for joints {missing}")
+        ids = np.array([by_joint[n] for n in names])
+        position = bool(np.all(m.actuator_biastype[ids] == mujoco.mjtBias.mjBIAS_AFFINE))
+        return ids, position
+
+    def _apply_randomisation(self) -> None:
+        m, o = self.model, self.options
+        s = o.motor_strength
+        if self.position_mode:
+            # MuJoCo position actuator: force = kp*ctrl - kp*q - kd*qdot, clipped to forcerange.
+            m.actuator_gainprm[self.actuator_ids, 0] = self.kp * s
+            m.actuator_biasprm[self.actuator_ids, 1] = -self.kp * s
+            m.actuator_biasprm[self.actuator_ids, 2] = -self.kd * s
+            m.actuator_forcerange[self.actuator_ids] = np.stack([-self.tau_max, self.tau_max], axis=1) * s
+            m.actuator_forcelimited[self.actuator_ids] = 1
+            m.actuator_ctrllimited[self.actuator_ids] = 0
+        else:
+            m.actuator_ctrlrange[self.actuator_ids] = np.stack([-self.tau_max, self.tau_max], axis=1) * s
+        if o.friction is not None:
+            m.geom_friction[:, 0] = o.friction
+        if o.mass_delta:
+            m.body_mass[self.model.body("pelvis").id] += o.mass_delta
+
+    def reset(self) -> None:
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        s = self.reference.state(np.array([0.0]))
+        d.qpos[:3] = s.root_pos[0]
+        d.qpos[3:7] = quat.normalize(s.root_quat_wxyz[0])
+        d.qpos[self.qadr] = np.clip(s.joint_pos[0], self.jrange[:, 0], self.jrange[:, 1])
+        d.qvel[:3] = s.root_lin_vel[0]
+        d.qvel[3:6] = quat.rotate_inv(d.qpos[3:7], s.root_ang_vel[0])  # free joint: body-frame rates
+        d.qvel[self.vadr] = s.joint_vel[0]
+        mujoco.mj_kinematics(m, d)
+        if self.options.adjust_height:
+            low = _lowest(m, d, self._collision_geoms)
+            if low < 0:
+                d.qpos[2] -= low
+        mujoco.mj_forward(m, d)
+        self.step_count = 0
+        self.last_action = np.zeros(len(self.qadr), dtype=np.float32)
+        self.builder.reset()
+        self._pending = deque()
+        self._target = d.qpos[self.qadr].copy()
+        self._bad_qacc = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
+        self._next_random_push = self.options.random_push_interval or np.inf
+        self.last_record: StepRecord | None = None
+
+    # -- one policy step ---------------------------------------------------------------------------
+
+    def context(self) -> ObsContext:
+        d = self.data
+        q_imu, gyro, vel = self.imu.read(d)
+        poses = {
+            b: (d.xpos[self.model.body(b).id].copy(), d.xquat[self.model.body(b).id].copy())
+            for b in self._anchor_bodies
+        }
+        return ObsContext(
+            step=self.step_count,
+            control_dt=self.control_dt,
+            joint_pos=d.qpos[self.qadr].copy(),
+            joint_vel=d.qvel[self.vadr].copy(),
+            default_pos=self.default,
+            imu_quat=q_imu,
+            imu_gyro=gyro,
+            imu_lin_vel=vel,
+            last_action=self.last_action,
+            root_pos=d.qpos[:3].copy(),
+            root_quat=d.qpos[3:7].copy(),
+            root_lin_vel=d.qvel[:3].copy(),
+            body_pose=poses,
+            key_body_pos=self.robot.key_body_positions(d),
+            reference=self.reference,
+        )
+
+    def step(self, override_target=None) -> StepRecord | None:
+        """Advance one policy step; returns the record, or None when the episode has ended."""
+        m, d, o = self.model, self.data, self.options
+        ctx = self.context()
+        qpos, qvel = d.qpos.copy(), d.qvel.copy()
+        obs = self.builder.build(ctx)
+        out = self.loaded.policy(obs, time_step=self.step_count)
+        self.builder.commit()
+        action = np.asarray(out.actions, dtype=np.float32)
+        self.last_action = action
+        clip = self.cfg.action_clip
+        a = np.clip(action, -clip, clip) if clip else action
+        target = self.default + self.scale * a
+        if override_target is not None:
+            target = override_target(target)
+        if self.cfg.clip_target_to_range:
+            target = np.clip(target, self.jrange[:, 0], self.jrange[:, 1])
+        ref = ctx.ref_state((0,))
+        torque_sum = np.zeros(len(self.qadr))
+        for _ in range(self.cfg.decimation):
+            self._pending.append(target)
+            applied = self._pending.popleft() if len(self._pending) > self._delay else self._target
+            self._target = applied
+            if self.position_mode:
+                d.ctrl[self.actuator_ids] = applied
+            else:
+                tau = self.kp * (applied - d.qpos[self.qadr]) - self.kd * d.qvel[self.vadr]
+                d.ctrl[self.actuator_ids] = np.clip(tau * o.motor_strength, -self.tau_max, self.tau_max)
+            mujoco.mj_step(m, d)
+            torque_sum += d.actuator_force[self.actuator_ids]
+        self.step_count += 1
+        self._maybe_push()
+
+        foot_vel = np.zeros((2, 6))
+        for i, b in enumerate(self._feet):
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), foot_vel[i], 0)
+        foot_z = d.xpos[self._feet, 2]
+        root_ang_world = quat.rotate(d.qpos[3:7], d.qvel[3:6])
+        ref_ang = quat.rotate_inv(quat.yaw_quat(ref.root_quat_wxyz[0]), ref.root_ang_vel[0])
+        rec = StepRecord(
+            time=(self.step_count - 1) * self.control_dt,
+            motion_time=ctx.time,
+            qpos=qpos,
+            qvel=qvel,
+            imu_quat=ctx.imu_quat,
+            imu_gyro=ctx.imu_gyro,
+            obs=obs,
+            action=action,
+            gating=None if out.gating is None else np.asarray(out.gating),
+            ref_dof_pos=np.asarray(ref.joint_pos[0], dtype=np.float64),
+            ref_root_pos=np.asarray(ref.root_pos[0], dtype=np.float64),
+            ref_root_quat=np.asarray(ref.root_quat_wxyz[0], dtype=np.float64),
+            ref_lin_vel=np.asarray(ref.root_lin_vel[0], dtype=np.float64),
+            ref_yaw_rate=float(ref_ang[2]),
+            ref_key_body=np.asarray(ref.key_body_pos[0], dtype=np.float64),
+            key_body=ctx.key_body_pos,
+            root_lin_vel=ctx.root_lin_vel,
+            yaw_rate=float(root_ang_world[2]),
+            torque=torque_sum / self.cfg.decimation,
+            foot_speed=np.linalg.norm(foot_vel[:, 3:5], axis=1),
+            foot_contact=foot_z < 0.06,  # ankle-roll origin sits ~4 cm above the sole
+        )
+        self.last_record = rec
+        return rec
+
+    def _maybe_push(self) -> None:
+        o, d = self.options, self.data
+        t = self.step_count * self.control_dt
+        for p in o.pushes:
+            if abs(p.time - t) < self.control_dt / 2:
+                d.qvel[:3] += p.velocity
+        if o.random_push > 0 and t >= self._next_random_push:
+            ang = self._rng.uniform(0, 2 * np.pi)
+            d.qvel[:2] += o.random_push * np.array([np.cos(ang), np.sin(ang)])
+            self._next_random_push += o.random_push_interval
+
+    def push(self, velocity) -> None:
+        """Add a velocity to the pelvis now (interactive pushes)."""
+        self.data.qvel[:3] += np.asarray(velocity, dtype=np.float64)
+
+    def check(self, rec: StepRecord) -> str | None:
+        """Why the episode must end after this step, or None."""
+        d, o = self.data, self.options
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            return "diverged: NaN or inf in the state"
+        if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._bad_qacc:
+            return "diverged: MuJoCo reported a bad acceleration and reset"
+        if np.abs(d.qvel).max() > o.max_qvel:
+            return f"diverged: velocity above {o.max_qvel:g}"
+        if not np.all(np.isfinite(rec.action)):
+            return "diverged: policy output is NaN or inf"
+        key_err = float(np.linalg.norm(rec.key_body - rec.ref_key_body, axis=-1).mean())
+        torso_quat = d.xquat[self._torso]
+        rule = o.failure if o.check_tracking else type(o.failure)(max_key_body_error=np.inf)
+        return failure_reason(float(d.qpos[2]), torso_quat, key_err, rule)
+
+    def run(self, steps: int | None = None, callback=None) -> Episode:
+        """Run to the end of the reference (or `steps`), stopping early on failure."""
+        duration = self.options.duration if self.options.duration is not None else self.reference.duration
+        planned = int(steps if steps is not None else np.floor(duration / self.control_dt + 1e-9))
+        ep = Episode(planned_steps=planned)
+        for _ in range(planned):
+            rec = self.step()
+            ep.records.append(rec)
+            if callback is not None:
+                callback(self, rec)
+            reason = self.check(rec)
+            if reason is not None:
+                ep.reason, ep.failed = reason, True
+                break
+        return ep
+
+
+def _all_terms(spec):
+    for it in spec.items:
+        if hasattr(it, "terms"):
+            yield from it.terms
+        else:
+            yield it
