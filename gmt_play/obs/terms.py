@@ -178,7 +178,7 @@ def describe_terms() -> str:
     """Markdown table of every term (for the docs and `gmt-play spec terms`)."""
     rows = ["| term | kind | size | meaning |", "|---|---|---|---|"]
     for name, t in TERMS.items():
-        size = t.dim(23, 23)
-        size_s = "J" if t.dim(1, 2) == 1 and size == 23 else "A" if t.dim(1, 2) == 2 and size == 23 else str(size)
-        rows.append(f"| `{name}` | {t.kind} | {size_s} | {t.doc} |")
+        probe = t.dim(5, 7)  # distinct joint and action counts tell which one a size follows
+        size = "J (joints)" if probe == 5 else "A (actions)" if probe == 7 else str(probe)
+        rows.append(f"| `{name}` | {t.kind} | {size} | {t.doc} |")
     return "\n".join(rows)

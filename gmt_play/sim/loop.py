@@ -48,7 +48,7 @@ class StepRecord:
     key_body: np.ndarray
     root_lin_vel: np.ndarray  # world
     yaw_rate: float
-    torque: np.ndarray  # mean applied joint torque over the control period
+    torque: np.ndarray  # applied joint torque at the end of the control period
     foot_speed: np.ndarray  # (2,) horizontal speed of each foot
     foot_contact: np.ndarray  # (2,) bool
 
@@ -222,18 +222,13 @@ class Simulator:
         if self.cfg.clip_target_to_range:
             target = np.clip(target, self.jrange[:, 0], self.jrange[:, 1])
         ref = ctx.ref_state((0,))
-        torque_sum = np.zeros(len(self.qadr))
-        for _ in range(self.cfg.decimation):
-            self._pending.append(target)
-            applied = self._pending.popleft() if len(self._pending) > self._delay else self._target
-            self._target = applied
-            if self.position_mode:
-                d.ctrl[self.actuator_ids] = applied
-            else:
-                tau = self.kp * (applied - d.qpos[self.qadr]) - self.kd * d.qvel[self.vadr]
-                d.ctrl[self.actuator_ids] = np.clip(tau * o.motor_strength, -self.tau_max, self.tau_max)
-            mujoco.mj_step(m, d)
-            torque_sum += d.actuator_force[self.actuator_ids]
+        if self.position_mode and self._delay == 0:
+            # Fast path: MuJoCo evaluates the PD law itself at every physics step.
+            d.ctrl[self.actuator_ids] = target
+            mujoco.mj_step(m, d, nstep=self.cfg.decimation)
+            torque = d.actuator_force[self.actuator_ids].copy()
+        else:
+            torque = self._physics_steps(target)
         self.step_count += 1
         self._maybe_push()
 
@@ -262,12 +257,27 @@ class Simulator:
             key_body=ctx.key_body_pos,
             root_lin_vel=ctx.root_lin_vel,
             yaw_rate=float(root_ang_world[2]),
-            torque=torque_sum / self.cfg.decimation,
+            torque=torque,
             foot_speed=np.linalg.norm(foot_vel[:, 3:5], axis=1),
             foot_contact=foot_z < 0.06,  # ankle-roll origin sits ~4 cm above the sole
         )
         self.last_record = rec
         return rec
+
+    def _physics_steps(self, target: np.ndarray) -> np.ndarray:
+        """Physics steps one at a time: action delay and/or PD computed here for motor actuators."""
+        m, d = self.model, self.data
+        for _ in range(self.cfg.decimation):
+            self._pending.append(target)
+            applied = self._pending.popleft() if len(self._pending) > self._delay else self._target
+            self._target = applied
+            if self.position_mode:
+                d.ctrl[self.actuator_ids] = applied
+            else:
+                tau = self.kp * (applied - d.qpos[self.qadr]) - self.kd * d.qvel[self.vadr]
+                d.ctrl[self.actuator_ids] = np.clip(tau * self.options.motor_strength, -self.tau_max, self.tau_max)
+            mujoco.mj_step(m, d)
+        return d.actuator_force[self.actuator_ids].copy()
 
     def _maybe_push(self) -> None:
         o, d = self.options, self.data
