@@ -275,3 +275,30 @@ def test_play_record_and_eval_reports(tmp_path):
     assert (out / "report.csv").read_text().count("\n") == 7
     html = (out / "report.html").read_text()
     assert "Top-percentile" in html and "data:image/png;base64" in html
+
+
+def test_motor_path_computes_the_same_pd_law_as_position_actuators():
+    """GMT-style PD computed in Python before each mj_step == MuJoCo position actuators (kp, kv, force range)."""
+    from gmt_play.robot import ModelOptions, load_robot
+
+    loaded = gmt_loaded(lambda obs, t: 0.3 * np.sin(0.1 * t + np.arange(23)))
+    motion = standing_motion(seconds=1.0)
+    runs = []
+    for actuators in ("position", "motor"):
+        robot = load_robot("g1_23dof", options=ModelOptions(variant="g1_23dof", preset="gmt", actuators=actuators))
+        sim = Simulator(loaded, LibReference(MotionLib([motion], robot)), robot, SimOptions(check_tracking=False))
+        assert sim.position_mode == (actuators == "position")
+        ep = sim.run(steps=25)
+        runs.append(ep.stack("qpos"))
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-8)
+
+
+def test_gmt_reference_model_runs_through_the_motor_path():
+    loaded = gmt_loaded(lambda obs, t: np.zeros(23))
+    from gmt_play.robot import load_robot
+
+    robot = load_robot("g1_23dof", shared_path("robots", "g1_gmt", "g1.xml"))
+    sim = Simulator(loaded, LibReference(MotionLib([standing_motion(seconds=1.0)], robot)), robot)
+    assert not sim.position_mode
+    ep = sim.run()
+    assert len(ep.records) > 10 and np.all(np.isfinite(ep.stack("qpos")))
