@@ -152,10 +152,12 @@ class Simulator:
         if o.mass_delta:
             m.body_mass[self.model.body("pelvis").id] += o.mass_delta
 
-    def reset(self) -> None:
+    def reset(self, start_time: float = 0.0) -> None:
+        """Put the robot on the reference at `start_time` (seconds into the motion) and clear history."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
-        s = self.reference.state(np.array([0.0]))
+        self.start_time = float(start_time)
+        s = self.reference.state(np.array([self.start_time]))
         d.qpos[:3] = s.root_pos[0]
         d.qpos[3:7] = quat.normalize(s.root_quat_wxyz[0])
         d.qpos[self.qadr] = np.clip(s.joint_pos[0], self.jrange[:, 0], self.jrange[:, 1])
@@ -179,6 +181,11 @@ class Simulator:
 
     # -- one policy step ---------------------------------------------------------------------------
 
+    @property
+    def motion_time(self) -> float:
+        """Reference time of the current step: the start time plus the steps taken."""
+        return self.start_time + self.step_count * self.control_dt
+
     def context(self) -> ObsContext:
         d = self.data
         q_imu, gyro, vel = self.imu.read(d)
@@ -189,6 +196,7 @@ class Simulator:
         return ObsContext(
             step=self.step_count,
             control_dt=self.control_dt,
+            motion_time=self.motion_time,
             joint_pos=d.qpos[self.qadr].copy(),
             joint_vel=d.qvel[self.vadr].copy(),
             default_pos=self.default,
@@ -210,7 +218,7 @@ class Simulator:
         ctx = self.context()
         qpos, qvel = d.qpos.copy(), d.qvel.copy()
         obs = self.builder.build(ctx)
-        out = self.loaded.policy(obs, time_step=self.step_count)
+        out = self.loaded.policy(obs, time_step=int(round(ctx.time / self.control_dt)))
         self.builder.commit()
         action = np.asarray(out.actions, dtype=np.float32)
         self.last_action = action
