@@ -10,12 +10,13 @@ def build_parser() -> argparse.ArgumentParser:
     from gmt_play.evaluation import cli as eval_cli
     from gmt_play.motion import cli as motion_cli
     from gmt_play.robot import cli as robot_cli
+    from gmt_play.server import cli as serve_cli
     from gmt_play.sim import cli as sim_cli
     from gmt_play.viewer import cli as view_cli
 
     parser = argparse.ArgumentParser(prog="gmt-play", description="General Motion Tracking for the Unitree G1")
     sub = parser.add_subparsers(dest="command", required=True)
-    for register in (robot_cli.register, motion_cli.register, view_cli.register, sim_cli.register, eval_cli.register):
+    for register in (robot_cli.register, motion_cli.register, view_cli.register, sim_cli.register, eval_cli.register, serve_cli.register):
         register(sub)
     return parser
 

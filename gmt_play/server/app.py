@@ -1,0 +1,281 @@
+"""The FastAPI application: the web page, a REST + WebSocket API, and each session's viser view
+proxied under /viser/<session>/ so that everything is reachable through one port."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import io
+import tempfile
+import time
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Literal
+
+from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel
+
+from gmt_play import __version__
+from gmt_play.server.catalog import Catalog, UploadError
+from gmt_play.server.config import ServeConfig
+from gmt_play.server.manager import SessionLimitError, SessionManager
+
+CHUNK = 1 << 20
+
+
+class SessionCreate(BaseModel):
+    motion_id: str | None = None
+    policy_id: str | None = None  # "none" for kinematic playback; omitted: the default policy
+
+
+class Control(BaseModel):
+    """One control action. Fields used per action: seek(time), speed(value), loop(value),
+    push(direction deg, strength m/s), random_push(strength, interval s), motion(motion_id, blend s),
+    queue(motion_ids), override(joints {name: rad}, weight 0-1), heading(degrees), camera(follow),
+    ghost(visible), policy(policy_id or null), auto_reset(value); play, pause, step, reset, start_here take none."""
+
+    action: Literal["play", "pause", "step", "reset", "seek", "start_here", "speed", "loop", "push", "random_push",
+                    "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset"]  # fmt: skip
+    time: float | None = None
+    value: float | bool | None = None
+    direction: float | None = None
+    strength: float | None = None
+    interval: float | None = None
+    motion_id: str | None = None
+    blend: float | None = None
+    motion_ids: list[str] | None = None
+    joints: dict[str, float] | None = None
+    weight: float | None = None
+    degrees: float | None = None
+    follow: bool | None = None
+    visible: bool | None = None
+    policy_id: str | None = None
+
+
+async def _read_limited(upload: UploadFile, limit: int) -> bytes:
+    """Read at most limit + 1 bytes: an oversized upload is refused without being held in memory."""
+    buf = bytearray()
+    while chunk := await upload.read(CHUNK):
+        buf += chunk
+        if len(buf) > limit:
+            raise UploadError(f"{upload.filename!r} is over the upload limit of {limit / 1e6:.1f} MB", 413)
+    return bytes(buf)
+
+
+def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
+    catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps)
+    manager = SessionManager(catalog, config.max_sessions, config.idle_timeout_s, config.viser_port, not config.public)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI):
+        yield
+        manager.shutdown()
+
+    app = FastAPI(title="gmt-play playground", version=__version__, lifespan=lifespan,
+                  description="Run G1 tracking policies in MuJoCo from the browser.")  # fmt: skip
+    app.state.catalog, app.state.manager, app.state.config = catalog, manager, config
+
+    @app.exception_handler(KeyError)
+    async def _not_found(_: Request, err: KeyError):
+        return JSONResponse({"detail": str(err.args[0]) if err.args else "not found"}, status_code=404)
+
+    @app.exception_handler(UploadError)
+    async def _bad_upload(_: Request, err: UploadError):
+        return JSONResponse({"detail": str(err)}, status_code=err.status)
+
+    @app.exception_handler(ValueError)
+    async def _bad_request(_: Request, err: ValueError):
+        return JSONResponse({"detail": str(err)}, status_code=400)
+
+    # -- page ----------------------------------------------------------------------------------------
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        return FileResponse(config.web_dir / "index.html")
+
+    if config.web_dir.exists():
+        app.mount("/static", StaticFiles(directory=config.web_dir), name="static")
+
+    # -- catalog -------------------------------------------------------------------------------------
+
+    @app.get("/api/health")
+    def health():
+        return {"status": "ok", "version": __version__, "sessions": manager.active(),
+                "max_sessions": manager.max_sessions, "policies": len(catalog.list_policies(None)),
+                "motions": len(catalog.list_motions(None))}  # fmt: skip
+
+    @app.get("/api/policies")
+    def policies(session: str | None = None):
+        return {"policies": [p.public() for p in catalog.list_policies(session)],
+                "default": None if catalog.default_policy() is None else catalog.default_policy().id,
+                "message": None if catalog.default_policy() else
+                "No trained policy is installed yet: motions play kinematically. Upload a policy to simulate."}  # fmt: skip
+
+    @app.post("/api/policies")
+    async def upload_policy(session_id: str = Form(...), file: UploadFile = File(...),
+                            config_file: UploadFile | None = File(None)):  # fmt: skip
+        manager.get(session_id)
+        data = await _read_limited(file, config.upload_limit_bytes)
+        cfg = await _read_limited(config_file, config.upload_limit_bytes) if config_file else None
+        entry = await asyncio.to_thread(catalog.upload_policy, session_id, file.filename or "", data,
+                                        config.upload_limit_bytes, config_file.filename if config_file else None, cfg)  # fmt: skip
+        return entry.public()
+
+    @app.get("/api/motions")
+    def motions(session: str | None = None, q: str = "", category: str = ""):
+        items = catalog.list_motions(session, q, category)
+        return {"motions": [m.public() for m in items],
+                "categories": sorted({m.category for m in catalog.list_motions(session)})}  # fmt: skip
+
+    @app.get("/api/motions/{motion_id}")
+    def motion(motion_id: str, session: str | None = None):
+        entry, m = catalog.get_motion(motion_id, session)
+        return {**entry.public(), "root_height": [float(m.root_pos[:, 2].min()), float(m.root_pos[:, 2].max())]}
+
+    @app.post("/api/motions")
+    async def upload_motion(session_id: str = Form(...), file: UploadFile = File(...), fps: float | None = Form(None)):
+        manager.get(session_id)
+        data = await _read_limited(file, config.upload_limit_bytes)
+        entry = await asyncio.to_thread(catalog.upload_motion, session_id, file.filename or "", data,
+                                        config.upload_limit_bytes, fps)  # fmt: skip
+        return entry.public()
+
+    @app.delete("/api/motions/{motion_id}")
+    def delete_motion(motion_id: str, session: str):
+        catalog.delete_motion(motion_id, session)
+        return {"deleted": motion_id}
+
+    # -- sessions ------------------------------------------------------------------------------------
+
+    @app.post("/api/sessions")
+    async def create_session(body: SessionCreate):
+        motion_id = body.motion_id or next(iter(m.id for m in catalog.list_motions(None)), None)
+        if motion_id is None:
+            raise HTTPException(400, "no motions available: start serve with --motions DIR")
+        policy_id = None if body.policy_id == "none" else body.policy_id
+        if body.policy_id is None and catalog.default_policy() is not None:
+            policy_id = catalog.default_policy().id
+        try:
+            s = await asyncio.to_thread(manager.create, motion_id, policy_id)
+        except SessionLimitError as err:
+            return JSONResponse({"detail": str(err)}, status_code=503)
+        return s.state()
+
+    @app.get("/api/sessions/{sid}")
+    def session_state(sid: str):
+        return manager.get(sid).state()
+
+    @app.post("/api/sessions/{sid}/control")
+    async def control(sid: str, body: Control):
+        s = manager.get(sid)
+        args = body.model_dump(exclude_none=True)
+        action = args.pop("action")
+        await asyncio.to_thread(s.command, action, **args)
+        return s.state()
+
+    @app.delete("/api/sessions/{sid}")
+    def delete_session(sid: str):
+        manager.get(sid)
+        manager.close(sid)
+        return {"closed": sid}
+
+    @app.get("/api/sessions/{sid}/metrics.csv")
+    def metrics_csv(sid: str):
+        rows = list(manager.get(sid).metric_rows)
+        buf = io.StringIO()
+        first = ["step", "motion_time"]
+        keys = first + sorted({k for r in rows for k in r} - set(first))
+        w = csv.DictWriter(buf, fieldnames=keys or ["step"])
+        w.writeheader()
+        w.writerows(rows)
+        return Response(buf.getvalue(), media_type="text/csv",
+                        headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.csv"'})  # fmt: skip
+
+    @app.get("/api/sessions/{sid}/recording.rrd")
+    async def recording(sid: str):
+        s = manager.get(sid)
+        if s.sim is None or not s.records:
+            raise HTTPException(404, "nothing simulated yet in this session (kinematic playback has no recording)")
+        from gmt_play.sim.outputs import write_recording
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "session.rrd"
+            await asyncio.to_thread(write_recording, s.episode(), s.sim, path, f"session-{sid[:6]}")
+            data = path.read_bytes()
+        return Response(data, media_type="application/octet-stream",
+                        headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.rrd"'})  # fmt: skip
+
+    @app.websocket("/api/sessions/{sid}/stream")
+    async def stream(ws: WebSocket, sid: str):
+        try:
+            s = manager.get(sid)
+        except KeyError:
+            await ws.close(code=1008)
+            return
+        await ws.accept()
+        s.stream_clients += 1
+        last = s.seq
+        try:
+            while True:
+                pending = [(q, m) for q, m in list(s.messages) if q > last]
+                if len(pending) > 50:  # far behind: skip ahead rather than replay a backlog
+                    pending = pending[-1:]
+                for q, m in pending:
+                    await ws.send_text(m)
+                    last = q
+                if not pending:
+                    await asyncio.sleep(0.004)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            s.stream_clients -= 1
+            s.last_seen = time.time()
+
+    # -- viser proxy -------------------------------------------------------------------------------
+
+    @app.get("/viser/{sid}/{path:path}", include_in_schema=False)
+    async def viser_http(sid: str, path: str, request: Request):
+        import httpx
+
+        port = manager.get(sid).scene.port
+        async with httpx.AsyncClient() as client:
+            r = await client.get(f"http://127.0.0.1:{port}/{path}", params=dict(request.query_params))
+        return Response(r.content, status_code=r.status_code,
+                        media_type=r.headers.get("content-type"))  # fmt: skip
+
+    @app.websocket("/viser/{sid}")
+    async def viser_ws(ws: WebSocket, sid: str):
+        import websockets
+
+        try:
+            port = manager.get(sid).scene.port
+        except KeyError:
+            await ws.close(code=1008)
+            return
+        protocols = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=protocols or None,
+                                      max_size=None, compression=None) as upstream:  # fmt: skip
+            await ws.accept(subprotocol=upstream.subprotocol)
+
+            async def to_browser():
+                async for msg in upstream:
+                    if isinstance(msg, bytes):
+                        await ws.send_bytes(msg)
+                    else:
+                        await ws.send_text(msg)
+
+            async def to_viser():
+                while True:
+                    msg = await ws.receive()
+                    if msg["type"] == "websocket.disconnect":
+                        return
+                    await upstream.send(msg["bytes"] if msg.get("bytes") is not None else msg["text"])
+
+            tasks = [asyncio.create_task(to_browser()), asyncio.create_task(to_viser())]
+            _, rest = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for t in rest:
+                t.cancel()
+
+    return app

@@ -1,0 +1,301 @@
+"""What the playground can play: policies and motions (shipped, from dataset folders, uploaded).
+
+Uploads are stored under `<data_dir>/uploads/<owner>/` with generated names, validated by the
+motion library's readers (pickles through the restricted unpickler), and listed only to their owner.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import threading
+import uuid
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from gmt_play.motion.motion import Motion
+
+MOTION_EXTS = {".npz", ".pkl", ".csv", ".npy", ".bvh"}
+POLICY_EXTS = {".onnx", ".pt", ".ts", ".jit"}
+CONFIG_EXTS = {".toml", ".json"}
+
+
+class UploadError(ValueError):
+    """A rejected upload: the message is for the user."""
+
+    def __init__(self, message: str, status: int = 400):
+        super().__init__(message)
+        self.status = status
+
+
+def _slug(text: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._")
+    return s[:60] or "file"
+
+
+@dataclass
+class MotionEntry:
+    id: str
+    name: str
+    category: str
+    source: str  # "shipped", "dataset", "uploaded"
+    path: str
+    fps: float
+    frames: int
+    duration: float
+    joint_set: str
+    description: str = ""
+    owner: str | None = None
+
+    def public(self) -> dict:
+        d = asdict(self)
+        d.pop("path")
+        d.pop("owner")
+        return d
+
+
+@dataclass
+class PolicyEntry:
+    id: str
+    name: str
+    path: str
+    kind: str
+    spec: str
+    robot_variant: str
+    has_gating: bool
+    source: str  # "shipped", "uploaded", "reference"
+    description: str = ""
+    config: str | None = None  # policy config file, when the policy needs one
+    owner: str | None = None
+
+    def public(self) -> dict:
+        d = asdict(self)
+        for k in ("path", "owner", "config"):
+            d.pop(k)
+        return d
+
+
+def _id(prefix: str, key: str) -> str:
+    return prefix + hashlib.sha1(key.encode()).hexdigest()[:10]
+
+
+class Catalog:
+    def __init__(self, policies_dir: Path, motions_dirs: list[Path], data_dir: Path, csv_fps: float | None = None):
+        self.policies_dir = Path(policies_dir)
+        self.motions_dirs = [Path(p) for p in motions_dirs]
+        self.data_dir = Path(data_dir)
+        self.upload_dir = self.data_dir / "uploads"
+        self.csv_fps = csv_fps
+        self.motions: dict[str, MotionEntry] = {}
+        self.policies: dict[str, PolicyEntry] = {}
+        self.errors: list[str] = []  # files that could not be listed, with the reason
+        self._cache: dict[str, Motion] = {}
+        self._lock = threading.RLock()
+        self.refresh()
+
+    # -- scanning --------------------------------------------------------------------------------
+
+    def refresh(self) -> None:
+        from gmt_play.motion.dataset import load_dataset
+
+        with self._lock:
+            self.motions = {k: v for k, v in self.motions.items() if v.source == "uploaded"}
+            for folder in self.motions_dirs:
+                if not folder.exists():
+                    self.errors.append(f"{folder}: motions folder not found")
+                    continue
+                manifest = folder / "manifest.toml"
+                source = (
+                    "shipped"
+                    if (folder / "manifest.toml").exists()
+                    and folder.resolve().parent == Path(__file__).resolve().parents[2]
+                    else "dataset"
+                )
+                try:
+                    entries = load_dataset(manifest if manifest.exists() else folder)
+                except ValueError as err:
+                    self.errors.append(str(err))
+                    continue
+                for e in entries:
+                    self._add_motion(Path(e.path), e.name, e.category or folder.name, source, e.fps)
+            self.policies = {k: v for k, v in self.policies.items() if v.source == "uploaded"}
+            if self.policies_dir.exists():
+                for p in sorted(self.policies_dir.iterdir()):
+                    if p.suffix in POLICY_EXTS:
+                        self._add_policy(p, "shipped", owner=None)
+
+    def _add_motion(self, path: Path, name: str, category: str, source: str, fps=None, owner=None, desc=None):
+        from gmt_play.motion.io import load_motion
+
+        try:
+            m = load_motion(path, fps=fps or self.csv_fps, name=name)
+        except (ValueError, OSError) as err:
+            self.errors.append(str(err))
+            return None
+        entry = MotionEntry(
+            id=_id("m", f"{owner}:{path.resolve()}"), name=name, category=category, source=source, path=str(path),
+            fps=float(m.fps), frames=m.num_frames, duration=float(m.duration), joint_set=m.joint_set,
+            description=desc if desc is not None else m.description, owner=owner,
+        )  # fmt: skip
+        self.motions[entry.id] = entry
+        self._cache[entry.id] = m
+        return entry
+
+    def _add_policy(self, path: Path, source: str, owner: str | None, config: str | None = None) -> PolicyEntry:
+        from gmt_play.policy.load import load_policy
+
+        sidecar = next((str(path.with_suffix(e)) for e in CONFIG_EXTS if path.with_suffix(e).exists()), None)
+        config = config or sidecar
+        loaded = load_policy(path, config=config)
+        card = path.with_suffix(".md")
+        desc = card.read_text().strip().splitlines()[0].lstrip("# ") if card.exists() else ""
+        has_gating = bool(getattr(loaded.policy, "gating_name", None)) or bool(loaded.config.gating_output)
+        entry = PolicyEntry(
+            id=_id("p", f"{owner}:{path.resolve()}"), name=path.stem, path=str(path), kind=loaded.kind,
+            spec=loaded.spec.name, robot_variant=loaded.config.robot_variant, has_gating=has_gating,
+            source=source, description=desc, config=config, owner=owner,
+        )  # fmt: skip
+        self.policies[entry.id] = entry
+        return entry
+
+    def add_policy_file(self, path: str | Path, config: str | None = None, source: str = "reference") -> PolicyEntry:
+        with self._lock:
+            return self._add_policy(Path(path), source, owner=None, config=config)
+
+    # -- queries ---------------------------------------------------------------------------------
+
+    def visible(self, entry, owner: str | None) -> bool:
+        return entry.owner is None or entry.owner == owner
+
+    def list_motions(self, owner: str | None, q: str = "", category: str = "") -> list[MotionEntry]:
+        q = q.lower().strip()
+        with self._lock:
+            out = [
+                m for m in self.motions.values()
+                if self.visible(m, owner) and (not q or q in m.name.lower() or q in m.description.lower())
+                and (not category or m.category == category)
+            ]  # fmt: skip
+        # Shipped first, in manifest order; then uploads; then dataset folders.
+        return sorted(out, key=lambda m: {"shipped": 0, "uploaded": 1}.get(m.source, 2))
+
+    def get_motion(self, motion_id: str, owner: str | None) -> tuple[MotionEntry, Motion]:
+        with self._lock:
+            e = self.motions.get(motion_id)
+            if e is None or not self.visible(e, owner):
+                raise KeyError(f"no motion {motion_id!r}")
+            return e, self._cache[motion_id]
+
+    def list_policies(self, owner: str | None) -> list[PolicyEntry]:
+        with self._lock:
+            return [p for p in self.policies.values() if self.visible(p, owner)]
+
+    def get_policy(self, policy_id: str, owner: str | None) -> PolicyEntry:
+        with self._lock:
+            e = self.policies.get(policy_id)
+            if e is None or not self.visible(e, owner):
+                raise KeyError(f"no policy {policy_id!r}")
+            return e
+
+    def default_policy(self) -> PolicyEntry | None:
+        shipped = [p for p in self.policies.values() if p.source == "shipped"]
+        return shipped[0] if shipped else None
+
+    # -- uploads ---------------------------------------------------------------------------------
+
+    def _owner_dir(self, owner: str) -> Path:
+        if not re.fullmatch(r"[0-9a-f]{32}", owner):
+            raise UploadError("uploads need a session")
+        d = (self.upload_dir / owner).resolve()
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
+    def _store(self, owner: str, filename: str, data: bytes, allowed: set[str], limit: int, sub: str = "") -> Path:
+        ext = Path(filename or "").suffix.lower()
+        if ext not in allowed:
+            raise UploadError(
+                f"{filename!r}: unsupported file type {ext or '(none)'}; expected one of {sorted(allowed)}"
+            )
+        if len(data) == 0:
+            raise UploadError(f"{filename!r}: the file is empty")
+        if len(data) > limit:
+            raise UploadError(
+                f"{filename!r}: {len(data) / 1e6:.1f} MB is over the upload limit of {limit / 1e6:.1f} MB", 413
+            )
+        folder = self._owner_dir(owner) / sub if sub else self._owner_dir(owner)
+        folder.mkdir(parents=True, exist_ok=True)
+        # A generated name: the user's name is kept only as a sanitised prefix.
+        path = folder / f"{_slug(Path(filename).stem)}-{uuid.uuid4().hex[:8]}{ext}"
+        path.write_bytes(data)
+        return path
+
+    def upload_motion(
+        self, owner: str, filename: str, data: bytes, limit: int, fps: float | None = None
+    ) -> MotionEntry:
+        path = self._store(owner, filename, data, MOTION_EXTS, limit)
+        name = _slug(Path(filename).stem)
+        try:
+            motion = self._read_upload(path, fps)
+        except (ValueError, OSError) as err:
+            path.unlink(missing_ok=True)
+            # Name the user's file, not our storage path.
+            raise UploadError(str(err).replace(str(path), filename)) from None
+        with self._lock:
+            e = MotionEntry(
+                id=_id("m", f"{owner}:{path}"), name=name, category="uploaded", source="uploaded", path=str(path),
+                fps=float(motion.fps), frames=motion.num_frames, duration=float(motion.duration),
+                joint_set=motion.joint_set, description=motion.description, owner=owner,
+            )  # fmt: skip
+            self.motions[e.id] = e
+            self._cache[e.id] = motion.copy(name=name)
+        return e
+
+    @staticmethod
+    def _read_upload(path: Path, fps: float | None) -> Motion:
+        if path.suffix in (".npy", ".bvh"):
+            try:
+                from gmt_play.retarget.load import load_human_motion  # the retargeting issue provides it
+            except ImportError:
+                raise ValueError(
+                    f"{path}: {path.suffix} files need retargeting, which this version does not have yet"
+                ) from None
+            return load_human_motion(path)
+        from gmt_play.motion.io import load_motion
+
+        return load_motion(path, fps=fps)
+
+    def delete_motion(self, motion_id: str, owner: str) -> None:
+        with self._lock:
+            e = self.motions.get(motion_id)
+            if e is None or e.owner != owner:
+                raise KeyError(f"no uploaded motion {motion_id!r} of this session")
+            Path(e.path).unlink(missing_ok=True)
+            del self.motions[motion_id]
+            self._cache.pop(motion_id, None)
+
+    def upload_policy(self, owner: str, filename: str, data: bytes, limit: int,
+                      config_name: str | None = None, config_data: bytes | None = None) -> PolicyEntry:  # fmt: skip
+        path = self._store(owner, filename, data, POLICY_EXTS, limit, sub="policies")
+        config = None
+        try:
+            if config_data is not None:
+                config = str(
+                    self._store(owner, config_name or "config.toml", config_data, CONFIG_EXTS, limit, sub="policies")
+                )
+            with self._lock:
+                return self._add_policy(path, "uploaded", owner=owner, config=config)
+        except (ValueError, OSError, KeyError) as err:
+            path.unlink(missing_ok=True)
+            if config:
+                Path(config).unlink(missing_ok=True)
+            raise UploadError(str(err).replace(str(path), filename)) from None
+
+    def forget_owner(self, owner: str) -> None:
+        """Drop a closed session's uploads from the lists and the disk."""
+        import shutil
+
+        with self._lock:
+            for store in (self.motions, self.policies):
+                for k in [k for k, v in store.items() if v.owner == owner]:
+                    del store[k]
+            if re.fullmatch(r"[0-9a-f]{32}", owner):
+                shutil.rmtree(self.upload_dir / owner, ignore_errors=True)

@@ -1,0 +1,62 @@
+"""`gmt-play serve`: the playground on its built-in defaults."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub) -> None:
+    from gmt_play.server.config import ServeConfig
+
+    d = ServeConfig()
+    p = sub.add_parser("serve", help="the playground: FastAPI + viser, live simulation in the browser")
+    p.add_argument("--host", default=d.host, help="bind address (default 127.0.0.1; others need the printed token)")
+    p.add_argument("--port", type=int, default=d.port)
+    p.add_argument("--viser-port", type=int, default=d.viser_port, help="unused ports are picked for session views")
+    p.add_argument("--policies", default=str(d.policies_dir), help="folder of trained policies")
+    p.add_argument("--motions", action="append", default=None, help="motion folder or manifest (repeatable)")
+    p.add_argument("--data-dir", default=str(d.data_dir), help="where uploads are stored")
+    p.add_argument("--max-sessions", type=int, default=d.max_sessions)
+    p.add_argument("--upload-limit-mb", type=float, default=d.upload_limit_mb)
+    p.add_argument("--csv-fps", type=float, default=None, help="frame rate of dataset CSV files")
+    p.add_argument("--token", default=None, help="access token for non-loopback binds (default: generated)")
+    p.add_argument("--no-auth", action="store_true", help="allow a non-loopback bind without a token")
+    p.set_defaults(func=_serve)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import secrets
+
+    import uvicorn
+
+    from gmt_play.server.app import create_app
+    from gmt_play.server.config import ServeConfig
+
+    cfg = ServeConfig(
+        host=args.host, port=args.port, viser_port=args.viser_port, policies_dir=Path(args.policies),
+        motions_dirs=[Path(m) for m in args.motions] if args.motions else ServeConfig().motions_dirs,
+        data_dir=Path(args.data_dir), max_sessions=args.max_sessions, upload_limit_mb=args.upload_limit_mb,
+        csv_fps=args.csv_fps, no_auth=args.no_auth,
+    )  # fmt: skip
+    if cfg.public and not cfg.no_auth:
+        cfg.token = args.token or secrets.token_urlsafe(24)
+    app = create_app(cfg)
+    if cfg.token:
+        from gmt_play.server.auth import TokenAuth
+
+        app = TokenAuth(app, cfg.token)
+    catalog = (app.app if cfg.token else app).state.catalog
+    n_pol = len(catalog.list_policies(None))
+    url = f"http://{'127.0.0.1' if cfg.host in ('0.0.0.0', '::') else cfg.host}:{cfg.port}/"
+    print(f"gmt-play serve: {url}{'?token=' + cfg.token if cfg.token else ''}", flush=True)
+    print(f"  {n_pol} polic{'y' if n_pol == 1 else 'ies'} in {cfg.policies_dir}"
+          + ("" if n_pol else " — none trained yet: motions play kinematically")
+          + f"; {len(catalog.list_motions(None))} motions; uploads under {cfg.data_dir}", flush=True)  # fmt: skip
+    if cfg.public and cfg.no_auth:
+        print("  WARNING: listening on a public address without a token (--no-auth)", flush=True)
+    # Open WebSockets (streams, 3D views) must not hold a shutdown forever.
+    uvicorn.run(
+        app, host=cfg.host, port=cfg.port, log_level="warning", ws="websockets-sansio", timeout_graceful_shutdown=3
+    )
+    return 0

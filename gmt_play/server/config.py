@@ -1,0 +1,45 @@
+"""Settings of `gmt-play serve`."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+LOOPBACK = {"127.0.0.1", "localhost", "::1"}
+
+
+def default_data_dir() -> Path:
+    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(base) / "gmt-play"
+
+
+@dataclass
+class ServeConfig:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    viser_port: int = 8080  # first port tried for the sessions' viser servers (the rest follow)
+    policies_dir: Path = REPO / "policies"
+    motions_dirs: list[Path] = field(default_factory=lambda: [REPO / "motions"])
+    data_dir: Path = field(default_factory=default_data_dir)
+    max_sessions: int = 4
+    upload_limit_mb: float = 50.0
+    token: str | None = None  # required on non-loopback hosts unless no_auth
+    no_auth: bool = False
+    idle_timeout_s: float = 30.0  # a session with no stream and no request for this long is closed
+    csv_fps: float | None = None  # frame rate for dataset CSV files that do not say theirs
+    web_dir: Path = REPO / "web"
+
+    @property
+    def public(self) -> bool:
+        return self.host not in LOOPBACK
+
+    @property
+    def upload_limit_bytes(self) -> int:
+        return int(self.upload_limit_mb * 1024 * 1024)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["token"] = "***" if self.token else None
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}

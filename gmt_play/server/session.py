@@ -1,0 +1,389 @@
+"""One playground session: a simulation (or kinematic playback) in its own thread, paced to real
+time × speed, driven by commands, publishing a state message per control step."""
+
+from __future__ import annotations
+
+import collections
+import json
+import queue
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gmt_play import quat
+from gmt_play.metrics import step_errors
+from gmt_play.motion.library import MotionState
+from gmt_play.robot.robot import load_robot
+from gmt_play.server.live_reference import LiveReference
+from gmt_play.server.scene import SessionScene
+from gmt_play.sim.loop import Episode, Simulator, StepRecord, build_robot
+from gmt_play.sim.options import SimOptions
+
+HISTORY_STEPS = 3000  # 60 s at 50 Hz: what the CSV / rerun downloads hold
+MESSAGE_BACKLOG = 500  # stream messages kept for clients that fall behind (then they skip ahead)
+KINEMATIC_DT = 0.02
+ERROR_KEYS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
+
+
+@dataclass
+class Command:
+    action: str
+    args: dict = field(default_factory=dict)
+    done: threading.Event = field(default_factory=threading.Event)
+    error: str | None = None
+
+
+class PlaygroundSession:
+    """Created by the SessionManager; everything that touches MuJoCo runs on the session thread."""
+
+    def __init__(self, catalog, motion_id: str, policy_id: str | None, owner: str | None = None,
+                 view_port: int = 0, direct_view: bool = True):  # fmt: skip
+        self.id = owner or uuid.uuid4().hex
+        self.catalog = catalog
+        self.created = time.time()
+        self.last_seen = time.time()
+        self.stream_clients = 0
+        self.commands: queue.Queue[Command] = queue.Queue()
+        self.messages: collections.deque[tuple[int, str]] = collections.deque(maxlen=MESSAGE_BACKLOG)
+        self.records: collections.deque[StepRecord] = collections.deque(maxlen=HISTORY_STEPS)
+        self.metric_rows: collections.deque[dict] = collections.deque(maxlen=HISTORY_STEPS)
+        self.seq = 0
+        self.new_message = threading.Condition()
+        self.playing = True
+        self.speed = 1.0
+        self.status = "running"
+        self.reason: str | None = None
+        self.rtf = 0.0
+        self.random_push = 0.0
+        self.random_push_interval = 2.0
+        self.queue_ids: list[str] = []
+        self.auto_reset = False  # restart from the beginning after a fall instead of pausing
+        self._rng = np.random.default_rng()
+        self._stop = threading.Event()
+        self._closed = False
+        self.sim: Simulator | None = None
+        self.policy_entry = None
+        self.scene: SessionScene | None = None
+        self.view_port, self.direct_view = view_port, direct_view
+        self._setup(motion_id, policy_id)
+        self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
+        self._thread.start()
+
+    # -- set-up (also used when switching policies) -----------------------------------------------
+
+    def _setup(self, motion_id: str, policy_id: str | None) -> None:
+        from gmt_play.policy.load import load_policy
+
+        entry, motion = self.catalog.get_motion(motion_id, self.id)
+        loaded = None
+        if policy_id is not None:
+            self.policy_entry = self.catalog.get_policy(policy_id, self.id)
+            loaded = load_policy(self.policy_entry.path, config=self.policy_entry.config)
+            if loaded.kind == "mjlab":
+                raise ValueError(
+                    "mjlab tracking policies carry their own motion; the playground runs gmt-play/GMT-style policies"
+                )
+            robot = build_robot(loaded)
+        else:
+            self.policy_entry = None
+            robot = load_robot("g1_23dof")
+        if self.scene is None or self.scene.robot.variant != robot.variant:
+            old, self.scene = self.scene, SessionScene(robot, f"gmt-play · {self.id[:6]}", self.view_port)
+            if old is not None:
+                old.close()
+        self.robot = robot  # same joint layout as the scene's robot: the scene draws this robot's qpos
+        self.motion_ids = [motion_id]
+        self.reference = LiveReference([motion], robot)
+        self.sim = None if loaded is None else Simulator(loaded, self.reference, robot, SimOptions())
+        self.motion_entry = entry
+        self.motion_time = 0.0
+        self.step_count = 0
+        self.reason = None
+        self.status = "running"
+
+    @property
+    def mode(self) -> str:
+        return "sim" if self.sim is not None else "kinematic"
+
+    @property
+    def control_dt(self) -> float:
+        return self.sim.control_dt if self.sim is not None else KINEMATIC_DT
+
+    # -- commands (called from API threads) -----------------------------------------------------------
+
+    def command(self, action: str, timeout: float = 10.0, **args) -> None:
+        """Queue a command for the session thread and wait for it; raises ValueError on failure."""
+        self.last_seen = time.time()
+        cmd = Command(action, args)
+        self.commands.put(cmd)
+        if not cmd.done.wait(timeout):
+            raise TimeoutError(f"session did not answer {action!r} within {timeout:g} s")
+        if cmd.error:
+            raise ValueError(cmd.error)
+
+    def _handle(self, cmd: Command) -> None:
+        a, args = cmd.action, cmd.args
+        if a == "play":
+            self.playing = True
+            if self.status != "running":
+                self._reset(self.motion_time if self.mode == "kinematic" else 0.0)
+        elif a == "pause":
+            self.playing = False
+        elif a == "step":
+            self.playing = False
+            self._advance()
+        elif a == "reset":
+            self.reference.restart()
+            self._reset(0.0)
+        elif a == "seek":  # scrub while paused: move the reference (ghost) only
+            self.playing = False
+            self.motion_time = float(np.clip(args["time"], 0.0, self.reference.duration))
+            self._draw()
+        elif a == "start_here":
+            self._reset(self.motion_time)
+            self.playing = True
+        elif a == "speed":
+            self.speed = float(np.clip(args["value"], 0.1, 2.0))
+        elif a == "loop":
+            self.reference.loop = bool(args["value"])
+        elif a == "push":
+            self._push(float(args.get("direction", 0.0)), float(args.get("strength", 0.5)))
+        elif a == "random_push":
+            self.random_push = float(args.get("strength", 0.0))
+            self.random_push_interval = float(args.get("interval", 2.0))
+            self._next_push = self.motion_time + self.random_push_interval
+        elif a == "motion":
+            self._switch(args["motion_id"], float(args.get("blend", 1.0)))
+        elif a == "queue":
+            for mid in args["motion_ids"]:
+                self.catalog.get_motion(mid, self.id)  # validate now
+            self.queue_ids = list(args["motion_ids"])
+        elif a == "override":
+            names = self.robot.joint_names
+            joints = {}
+            for name, v in args.get("joints", {}).items():
+                if name not in names:
+                    raise ValueError(f"override: unknown joint {name!r}")
+                joints[names.index(name)] = float(v)
+            self.reference.set_override(joints, float(args.get("weight", 1.0)))
+        elif a == "heading":
+            self.reference.set_heading(float(args["degrees"]))
+        elif a == "auto_reset":
+            self.auto_reset = bool(args["value"])
+        elif a == "camera":
+            self.scene.set_follow(bool(args.get("follow", True)))
+        elif a == "ghost":
+            self.scene.set_ghost_visible(bool(args.get("visible", True)))
+        elif a == "policy":
+            pid = args.get("policy_id")
+            self._setup(self.motion_entry.id, pid)
+            self._reset(0.0)
+        else:
+            raise ValueError(f"unknown action {a!r}")
+
+    # -- simulation ----------------------------------------------------------------------------------
+
+    def _reset(self, start_time: float) -> None:
+        self.motion_time = float(start_time)
+        self.status, self.reason = "running", None
+        if self.sim is not None:
+            self.sim.reset(start_time=self.motion_time)
+        self._next_push = self.motion_time + self.random_push_interval
+        self._draw()
+
+    def _robot_state(self) -> MotionState:
+        """The robot's current pose as a one-frame MotionState (for blends on motion switches)."""
+        if self.sim is None:
+            return self.reference.state(np.array([self.motion_time]))
+        d = self.sim.data
+        z3 = np.zeros((1, 3))
+        return MotionState(
+            root_pos=d.qpos[None, :3].copy(), root_quat_wxyz=d.qpos[None, 3:7].copy(),
+            joint_pos=d.qpos[self.sim.qadr][None].copy(), root_lin_vel=z3, root_ang_vel=z3,
+            joint_vel=np.zeros((1, len(self.sim.qadr))), key_body_pos=self.robot.key_body_positions(d)[None],
+        )  # fmt: skip
+
+    def _switch(self, motion_id: str, blend: float) -> None:
+        entry, motion = self.catalog.get_motion(motion_id, self.id)
+        if motion_id not in self.motion_ids:
+            self.motion_ids.append(motion_id)
+            self.reference.add_motion(motion)
+        self.reference.switch(self.motion_ids.index(motion_id), self.motion_time, self._robot_state(), blend)
+        self.motion_entry = entry
+
+    def _push(self, direction_deg: float, strength: float) -> None:
+        if self.sim is None:
+            return
+        a = np.deg2rad(direction_deg)
+        self.sim.push([strength * np.cos(a), strength * np.sin(a), 0.0])
+
+    def _advance(self) -> None:
+        """One control step: simulation or kinematic playback, then draw and publish."""
+        if self.status != "running":
+            return
+        clip_end = self.reference.duration
+        if self.motion_time >= clip_end - 1e-9 and self.queue_ids:
+            self._switch(self.queue_ids.pop(0), 1.0)
+        elif self.motion_time >= clip_end - 1e-9 and not self.reference.loop:
+            self.status, self.reason, self.playing = "finished", "end of motion", False
+            self._publish(None)
+            return
+        if self.sim is None:
+            self.motion_time += KINEMATIC_DT
+            self.step_count += 1
+            self._draw()
+            self._publish(None)
+            return
+        if self.random_push > 0 and self.motion_time >= self._next_push:
+            self._push(self._rng.uniform(0, 360), self.random_push)
+            self._next_push += self.random_push_interval
+        rec = self.sim.step()
+        self.motion_time = self.sim.motion_time
+        self.step_count += 1
+        self.records.append(rec)
+        reason = self.sim.check(rec)
+        if reason is not None:
+            self.status, self.reason, self.playing = "failed", reason, False
+        self._draw()
+        self._publish(rec)
+        if reason is not None and self.auto_reset:
+            self.reference.restart()
+            self._reset(0.0)
+            self.playing = True
+
+    def _ghost_qpos(self) -> np.ndarray:
+        s = self.reference.state(np.array([self.motion_time]))
+        q = np.zeros(self.robot.model.nq)
+        q[:3], q[3:7] = s.root_pos[0], quat.normalize(s.root_quat_wxyz[0])
+        q[self.robot.qpos_adr] = s.joint_pos[0]
+        return q
+
+    def _draw(self) -> None:
+        """Robot from the simulator and the ghost at the reference time (kinematic: the robot is the reference)."""
+        ghost = self._ghost_qpos()
+        if self.sim is None:
+            self.scene.update(ghost, None)
+        else:
+            self.scene.update(self.sim.data.qpos.copy(), ghost)
+
+    def _publish(self, rec: StepRecord | None) -> None:
+        msg = {
+            "seq": self.seq + 1,
+            "step": self.step_count,
+            "motion_time": round(self.motion_time, 4),
+            "clip_time": round(self.reference.clip_time(self.motion_time), 4),
+            "motion": self.motion_entry.name,
+            "mode": self.mode,
+            "status": self.status,
+            "reason": self.reason,
+            "playing": self.playing,
+            "speed": self.speed,
+            "rtf": round(self.rtf, 3),
+            "wall": time.time(),
+        }
+        if rec is not None:
+            e = step_errors(
+                rec.key_body[None], rec.ref_key_body[None], rec.qpos[None, :3], rec.ref_root_pos[None],
+                rec.qpos[None, 3:7], rec.ref_root_quat[None], rec.qpos[None][:, self.sim.qadr], rec.ref_dof_pos[None],
+                rec.root_lin_vel[None], rec.ref_lin_vel[None], np.array([rec.yaw_rate]), np.array([rec.ref_yaw_rate]),
+            )  # fmt: skip
+            errors = {k: round(float(getattr(e, k)[0]), 5) for k in ERROR_KEYS}
+            ratio = np.abs(rec.torque) / np.maximum(self.sim.tau_max, 1e-9)
+            msg.update(
+                errors=errors,
+                gating=None if rec.gating is None else [round(float(g), 4) for g in rec.gating],
+                torque_ratio=[round(float(r), 3) for r in ratio],
+            )
+            self.metric_rows.append({"step": self.step_count, "motion_time": self.motion_time, **errors,
+                                     "max_torque_ratio": float(ratio.max()),
+                                     **({f"gate_{i}": float(g) for i, g in enumerate(rec.gating)} if rec.gating is not None else {})})  # fmt: skip
+        else:
+            msg.update(errors=None, gating=None, torque_ratio=None)
+        with self.new_message:
+            self.seq += 1
+            self.messages.append((self.seq, json.dumps(msg)))
+            self.latest = msg
+            self.new_message.notify_all()
+
+    # -- the thread ----------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        self._reset(0.0)
+        next_t = time.perf_counter()
+        self._sim_clock = 0.0
+        window: collections.deque[tuple[float, float]] = collections.deque(maxlen=50)
+        while not self._stop.is_set():
+            try:
+                while True:
+                    cmd = self.commands.get_nowait()
+                    try:
+                        self._handle(cmd)
+                    except Exception as err:  # a bad command never kills the session
+                        cmd.error = str(err)
+                    finally:
+                        cmd.done.set()
+            except queue.Empty:
+                pass
+            now = time.perf_counter()
+            if not self.playing:
+                next_t = now
+                self.scene.redraw_if_needed()  # a view opened while paused gets the current pose
+                self._stop.wait(0.01)
+                continue
+            if now < next_t:
+                self._stop.wait(min(next_t - now, 0.01))
+                continue
+            self._advance()
+            self._sim_clock += self.control_dt
+            window.append((time.perf_counter(), self._sim_clock))
+            if len(window) > 1 and window[-1][0] > window[0][0]:
+                self.rtf = (window[-1][1] - window[0][1]) / (window[-1][0] - window[0][0])
+            next_t += self.control_dt / self.speed
+            if time.perf_counter() - next_t > 0.25:  # far behind (slow machine): do not try to catch up
+                next_t = time.perf_counter()
+
+    def state(self) -> dict:
+        self.last_seen = time.time()
+        latest = getattr(self, "latest", {})
+        return {
+            "id": self.id,
+            "mode": self.mode,
+            "policy": None if self.policy_entry is None else self.policy_entry.public(),
+            "motion": self.motion_entry.public(),
+            "queue": list(self.queue_ids),
+            "loop": self.reference.loop,
+            "auto_reset": self.auto_reset,
+            "heading_deg": float(np.rad2deg(self.reference.heading)),
+            "override_weight": self.reference.override_weight,
+            "joint_names": list(self.robot.joint_names),
+            "arm_joints": [self.robot.joint_names[i] for i in self.reference.arm_joints],
+            "gating_message": None if (self.policy_entry and self.policy_entry.has_gating) else
+            ("this policy has no gating output" if self.policy_entry else "no policy: kinematic playback"),
+            "viser_path": f"/viser/{self.id}/",  # through the API server's port (always works)
+            # On a local playground the page may embed the view straight from its own port (cheaper).
+            "viser_port": self.scene.port if self.direct_view else None,
+            "status": self.status,
+            "reason": self.reason,
+            "playing": self.playing,
+            "speed": self.speed,
+            "rtf": round(self.rtf, 3),
+            "motion_time": round(self.motion_time, 4),
+            "clip_time": round(self.reference.clip_time(self.motion_time), 4),
+            "duration": float(self.reference.lib.durations[self.reference.segment.clip]),
+            **{k: latest.get(k) for k in ("seq", "step", "errors", "gating", "torque_ratio")},
+        }  # fmt: skip
+
+    def episode(self) -> Episode:
+        return Episode(records=list(self.records), reason=self.reason or "session")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        if self.scene is not None:
+            self.scene.close()

@@ -1,0 +1,33 @@
+"""Test policies and apps for the playground tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def gating_policy(folder: Path, experts: int = 3, name: str = "moe_test") -> Path:
+    """A GMT-official-sized ONNX policy with a gating output and gmt-play metadata (zero actions)."""
+    import torch
+
+    from gmt_play.obs import GMT_OFFICIAL
+    from gmt_play.policy.config import from_preset
+    from gmt_play.policy.metadata import write_metadata
+
+    class Net(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.body = torch.nn.Linear(2154, 23)
+            self.gate = torch.nn.Linear(2154, experts)
+
+        def forward(self, obs):
+            return self.body(obs) * 0.0, torch.softmax(self.gate(obs), dim=-1)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.onnx"
+    torch.manual_seed(0)
+    torch.onnx.export(Net(), torch.zeros(1, 2154), str(path), input_names=["obs"],
+                      output_names=["actions", "gating"], dynamo=False)  # fmt: skip
+    cfg = from_preset("gmt", "gmt-official")
+    cfg.gating_output = "gating"
+    write_metadata(path, cfg, GMT_OFFICIAL)
+    return path

@@ -1,0 +1,260 @@
+"""Playground API: catalog, sessions, controls, stream, uploads (bad and hostile), access, proxy."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from server_helpers import gating_policy
+
+from gmt_play.server.app import create_app
+from gmt_play.server.config import REPO, ServeConfig
+
+EVIL = b'\x80\x04cos\nsystem\n(S"touch MARKER"\ntR.'
+
+
+@pytest.fixture(scope="module")
+def policies_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("policies")
+    gating_policy(folder)
+    return folder
+
+
+def make_client(tmp_path, policies: Path | None = None, **kw) -> TestClient:
+    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies or tmp_path / "no-policies", **kw)
+    return TestClient(create_app(cfg))
+
+
+@pytest.fixture
+def client(tmp_path):
+    with make_client(tmp_path, max_sessions=3, upload_limit_mb=1.0) as c:
+        yield c
+
+
+def new_session(c: TestClient, **body) -> str:
+    r = c.post("/api/sessions", json=body)
+    assert r.status_code == 200, r.text
+    return r.json()["id"]
+
+
+def stream(c: TestClient, sid: str, n: int) -> list[dict]:
+    with c.websocket_connect(f"/api/sessions/{sid}/stream") as ws:
+        return [json.loads(ws.receive_text()) for _ in range(n)]
+
+
+def test_health_catalog_and_openapi(client):
+    h = client.get("/api/health").json()
+    assert h["status"] == "ok" and h["max_sessions"] == 3 and h["motions"] == 7
+    p = client.get("/api/policies").json()
+    assert p["policies"] == [] and "kinematically" in p["message"]
+    m = client.get("/api/motions").json()
+    assert m["motions"][0]["name"] == "stand" and m["categories"] == ["shipped"]
+    assert [x["name"] for x in client.get("/api/motions", params={"q": "walk"}).json()["motions"]] == ["walk_forward"]
+    one = client.get(f"/api/motions/{m['motions'][0]['id']}").json()
+    assert one["duration"] > 4 and len(one["root_height"]) == 2
+    spec = client.get("/openapi.json").json()
+    for path in ("/api/health", "/api/policies", "/api/motions", "/api/sessions", "/api/sessions/{sid}/control",
+                 "/api/sessions/{sid}/metrics.csv", "/api/sessions/{sid}/recording.rrd"):  # fmt: skip
+        assert path in spec["paths"], path
+    assert client.get("/").status_code == 200
+
+
+def test_kinematic_session_streams_and_obeys_controls(client):
+    sid = new_session(client)
+    st = client.get(f"/api/sessions/{sid}").json()
+    assert st["mode"] == "kinematic" and st["gating_message"].startswith("no policy")
+    msgs = stream(client, sid, 10)
+    assert all(m["mode"] == "kinematic" and m["errors"] is None for m in msgs)
+    assert msgs[-1]["clip_time"] > msgs[0]["clip_time"]
+    ctl = lambda **b: client.post(f"/api/sessions/{sid}/control", json=b)  # noqa: E731
+    assert ctl(action="pause").json()["playing"] is False
+    assert ctl(action="seek", time=2.0).json()["motion_time"] == pytest.approx(2.0)
+    assert ctl(action="speed", value=5.0).json()["speed"] == 2.0  # clipped to 0.1-2
+    walk = client.get("/api/motions", params={"q": "walk"}).json()["motions"][0]["id"]
+    assert ctl(action="motion", motion_id=walk, blend=0.5).json()["motion"]["name"] == "walk_forward"
+    assert ctl(action="queue", motion_ids=[walk, walk]).json()["queue"] == [walk, walk]
+    assert ctl(action="heading", degrees=90).json()["heading_deg"] == pytest.approx(90)
+    arm = st["arm_joints"][0]
+    assert ctl(action="override", joints={arm: 1.0}, weight=0.5).json()["override_weight"] == 0.5
+    for body in ({"action": "camera", "follow": False}, {"action": "ghost", "visible": False},
+                 {"action": "loop", "value": False}, {"action": "step"}, {"action": "reset"}, {"action": "play"}):  # fmt: skip
+        assert ctl(**body).status_code == 200, body
+    assert ctl(action="override", joints={"nope": 1.0}).status_code == 400
+    assert ctl(action="motion", motion_id="m-missing").status_code == 400
+    assert ctl(action="fly").status_code == 422
+    assert client.post("/api/sessions/deadbeef/control", json={"action": "play"}).status_code == 404
+
+
+def test_simulated_session_streams_errors_gating_and_downloads(tmp_path, policies_dir):
+    with make_client(tmp_path, policies_dir) as c:
+        p = c.get("/api/policies").json()
+        assert p["default"] and p["policies"][0]["has_gating"]
+        sid = new_session(c)
+        st = c.get(f"/api/sessions/{sid}").json()
+        assert st["mode"] == "sim" and st["gating_message"] is None
+        msgs = stream(c, sid, 20)
+        sim = [m for m in msgs if m["errors"] is not None]
+        assert sim, msgs[-1]
+        assert set(sim[-1]["errors"]) == {"E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe"}
+        assert sum(sim[-1]["gating"]) == pytest.approx(1.0, abs=1e-3) and len(sim[-1]["gating"]) == 3
+        assert len(sim[-1]["torque_ratio"]) == 23
+        r = c.post(f"/api/sessions/{sid}/control", json={"action": "push", "direction": 90, "strength": 0.5})
+        assert r.status_code == 200
+        csv_text = c.get(f"/api/sessions/{sid}/metrics.csv").text
+        assert csv_text.splitlines()[0].startswith("step,motion_time") and "gate_0" in csv_text
+        rrd = c.get(f"/api/sessions/{sid}/recording.rrd")
+        assert rrd.status_code == 200 and len(rrd.content) > 1000
+        # switch to kinematic playback and back
+        assert (
+            c.post(f"/api/sessions/{sid}/control", json={"action": "policy", "policy_id": None}).json()["mode"]
+            == "kinematic"
+        )
+        pid = p["policies"][0]["id"]
+        assert (
+            c.post(f"/api/sessions/{sid}/control", json={"action": "policy", "policy_id": pid}).json()["mode"] == "sim"
+        )
+
+
+def test_uploads_good_bad_and_hostile(client, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the evil pickle would create MARKER here
+    sid = new_session(client)
+    before = client.get(f"/api/sessions/{sid}").json()["seq"]
+    up = lambda name, data, **form: client.post(
+        "/api/motions", data={"session_id": sid, **form}, files={"file": (name, data)}
+    )  # noqa: E731
+    wave = (REPO / "motions" / "wave.npz").read_bytes()
+
+    r = up("evil.pkl", EVIL)
+    assert r.status_code == 400 and "os.system" in r.json()["detail"] and "nothing was run" in r.json()["detail"]
+    assert not (tmp_path / "MARKER").exists()
+    r = up("big.npz", b"0" * (2 * 1024 * 1024))
+    assert r.status_code == 413 and "limit" in r.json()["detail"]
+    assert up("tool.exe", b"MZ").status_code == 400
+    assert "empty" in up("empty.npz", b"").json()["detail"]
+    r = up("cut.npz", wave[: len(wave) // 2])
+    assert r.status_code == 400 and "cut.npz" in r.json()["detail"] and str(tmp_path) not in r.json()["detail"]
+    csv = "\n".join(",".join(["0"] * 2 + ["0.79", "0", "0", "0", "1"] + ["0"] * 29) for _ in range(10))
+    r = up("clip.csv", csv.encode())
+    assert r.status_code == 400 and "fps" in r.json()["detail"]
+    assert up("clip.csv", csv.encode(), fps="30").status_code == 200
+
+    # a hostile name is only a prefix of a generated name inside this session's folder
+    r = up("../../../../escape.npz", wave)
+    assert r.status_code == 200
+    data_dir = tmp_path / "data" / "uploads" / sid
+    stored = sorted(p.name for p in data_dir.iterdir())
+    assert len(stored) == 2 and all(n.endswith((".npz", ".csv")) and "/" not in n for n in stored)
+    assert not any(p.name.startswith("escape") for p in tmp_path.rglob("*") if data_dir not in p.parents)
+
+    # the running session was never disturbed
+    time.sleep(0.3)
+    assert client.get(f"/api/sessions/{sid}").json()["seq"] > before
+
+    # uploads are private to their session
+    mine = client.get("/api/motions", params={"session": sid}).json()["motions"]
+    uploaded = [m for m in mine if m["source"] == "uploaded"]
+    assert len(uploaded) == 2
+    other = new_session(client)
+    theirs = client.get("/api/motions", params={"session": other}).json()["motions"]
+    assert not any(m["source"] == "uploaded" for m in theirs)
+    assert client.get(f"/api/motions/{uploaded[0]['id']}", params={"session": other}).status_code == 404
+    assert client.delete(f"/api/motions/{uploaded[0]['id']}", params={"session": other}).status_code == 404
+    assert client.delete(f"/api/motions/{uploaded[0]['id']}", params={"session": sid}).status_code == 200
+    # an upload can be played by its session
+    r = client.post(f"/api/sessions/{sid}/control", json={"action": "motion", "motion_id": uploaded[1]["id"]})
+    assert r.status_code == 200
+    assert (
+        client.post("/api/motions", data={"session_id": "0" * 32}, files={"file": ("a.npz", wave)}).status_code == 404
+    )
+
+
+def test_policy_upload(client, policies_dir):
+    sid = new_session(client)
+    onnx = next(policies_dir.glob("*.onnx")).read_bytes()
+    r = client.post("/api/policies", data={"session_id": sid}, files={"file": ("mine.onnx", onnx)})
+    assert r.status_code == 200 and r.json()["has_gating"]
+    assert len(client.get("/api/policies", params={"session": sid}).json()["policies"]) == 1
+    assert client.get("/api/policies").json()["policies"] == []
+    r = client.post("/api/policies", data={"session_id": sid}, files={"file": ("junk.onnx", b"not onnx")})
+    assert r.status_code == 400 and "junk.onnx" in r.json()["detail"]
+
+
+def test_session_cap_and_cleanup(tmp_path):
+    with make_client(tmp_path, max_sessions=2, idle_timeout_s=1.0) as c:
+        a, b = new_session(c), new_session(c)
+        r = c.post("/api/sessions", json={})
+        assert r.status_code == 503 and "in use" in r.json()["detail"]
+        assert c.delete(f"/api/sessions/{a}").status_code == 200
+        new_session(c)
+        # nobody streams or asks: both are reaped after the idle timeout
+        deadline = time.time() + 10
+        while time.time() < deadline and c.get("/api/health").json()["sessions"] > 0:
+            time.sleep(0.3)
+        assert c.get("/api/health").json()["sessions"] == 0
+        assert c.get(f"/api/sessions/{b}").status_code == 404
+
+
+def test_slow_stream_client_does_not_stall_others(client):
+    a, b = new_session(client), new_session(client)
+    with client.websocket_connect(f"/api/sessions/{a}/stream"):
+        # client of A never reads; B keeps flowing at the control rate
+        t = time.time()
+        msgs = stream(client, b, 25)
+        assert time.time() - t < 5.0 and msgs[-1]["seq"] > msgs[0]["seq"]
+
+
+def test_viser_view_is_proxied(client):
+    import viser
+
+    sid = new_session(client)
+    r = client.get(f"/viser/{sid}/")
+    assert r.status_code == 200 and b"<html" in r.content[:200].lower()
+    with client.websocket_connect(f"/viser/{sid}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+        msg = ws.receive_bytes()
+        assert len(msg) > 0
+
+
+def test_token_access(tmp_path):
+    from gmt_play.server.auth import TokenAuth
+
+    cfg = ServeConfig(host="0.0.0.0", data_dir=tmp_path / "data", policies_dir=tmp_path / "none")
+    assert cfg.public
+    app = TokenAuth(create_app(cfg), "s3cret")
+    with TestClient(app) as c:
+        assert c.get("/api/health").status_code == 401
+        assert c.get("/").status_code == 401
+        r = c.get("/", params={"token": "s3cret"})
+        assert r.status_code == 200 and "gmt_play_token" in r.headers.get("set-cookie", "")
+        assert c.get("/api/health").status_code == 200  # the cookie now authenticates
+    with TestClient(app) as c:
+        assert c.get("/api/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
+        with pytest.raises(Exception):
+            with c.websocket_connect("/api/sessions/x/stream"):
+                pass
+
+
+def test_serve_refuses_nothing_silently_on_public_hosts(capsys, monkeypatch):
+    """`serve` on a public host prints a token; --no-auth is needed to go without one."""
+    import gmt_play.server.cli as serve_cli
+
+    seen = {}
+    monkeypatch.setattr("uvicorn.run", lambda app, **kw: seen.update(app=app, **kw))
+    from gmt_play.cli import main
+
+    assert main(["serve", "--host", "0.0.0.0", "--port", "8123"]) == 0
+    out = capsys.readouterr().out
+    assert "?token=" in out and seen["host"] == "0.0.0.0"
+    from gmt_play.server.auth import TokenAuth
+
+    assert isinstance(seen["app"], TokenAuth)
+    assert main(["serve", "--host", "0.0.0.0", "--no-auth"]) == 0
+    assert "WARNING" in capsys.readouterr().out and not isinstance(seen["app"], TokenAuth)
+    assert main(["serve"]) == 0
+    assert "token" not in capsys.readouterr().out and seen["host"] == "127.0.0.1"
+    assert serve_cli is not None
+    np.testing.assert_equal(seen["port"], 8000)
