@@ -123,9 +123,10 @@ def test_uploads_good_bad_and_hostile(client, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the evil pickle would create MARKER here
     sid = new_session(client)
     before = client.get(f"/api/sessions/{sid}").json()["seq"]
-    up = lambda name, data, **form: client.post(
-        "/api/motions", data={"session_id": sid, **form}, files={"file": (name, data)}
-    )  # noqa: E731
+
+    def up(name, data, **form):
+        return client.post("/api/motions", data={"session_id": sid, **form}, files={"file": (name, data)})
+
     wave = (REPO / "motions" / "wave.npz").read_bytes()
 
     r = up("evil.pkl", EVIL)
@@ -233,7 +234,9 @@ def test_token_access(tmp_path):
     with TestClient(app) as c:
         assert c.get("/api/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200
         assert c.get("/api/health", headers={"Authorization": "Bearer wrong"}).status_code == 401
-        with pytest.raises(Exception):
+        from starlette.websockets import WebSocketDisconnect
+
+        with pytest.raises(WebSocketDisconnect):
             with c.websocket_connect("/api/sessions/x/stream"):
                 pass
 

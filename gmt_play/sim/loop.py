@@ -214,7 +214,7 @@ class Simulator:
 
     def step(self, override_target=None) -> StepRecord | None:
         """Advance one policy step; returns the record, or None when the episode has ended."""
-        m, d, o = self.model, self.data, self.options
+        m, d = self.model, self.data
         ctx = self.context()
         qpos, qvel = d.qpos.copy(), d.qvel.copy()
         obs = self.builder.build(ctx)
