@@ -25,6 +25,9 @@ from gmt_play.sim.options import SimOptions
 HISTORY_STEPS = 3000  # 60 s at 50 Hz: what the CSV / rerun downloads hold
 MESSAGE_BACKLOG = 500  # stream messages kept for clients that fall behind (then they skip ahead)
 KINEMATIC_DT = 0.02
+# viser flushes scene updates to browsers at about 30 Hz whatever we send, so drawing every control
+# step (50 Hz) would only burn CPU; the state stream stays at the control rate.
+VIEW_HZ = 30.0
 ERROR_KEYS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
 
 
@@ -67,6 +70,7 @@ class PlaygroundSession:
         self.sim: Simulator | None = None
         self.policy_entry = None
         self.scene: SessionScene | None = None
+        self._last_draw = 0.0
         self.view_port, self.direct_view = view_port, direct_view
         self._setup(motion_id, policy_id)
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
@@ -234,7 +238,7 @@ class PlaygroundSession:
         if self.sim is None:
             self.motion_time += KINEMATIC_DT
             self.step_count += 1
-            self._draw()
+            self._draw(throttle=True)
             self._publish(None)
             return
         if self.random_push > 0 and self.motion_time >= self._next_push:
@@ -247,7 +251,7 @@ class PlaygroundSession:
         reason = self.sim.check(rec)
         if reason is not None:
             self.status, self.reason, self.playing = "failed", reason, False
-        self._draw()
+        self._draw(throttle=reason is None)
         self._publish(rec)
         if reason is not None and self.auto_reset:
             self.reference.restart()
@@ -261,8 +265,13 @@ class PlaygroundSession:
         q[self.robot.qpos_adr] = s.joint_pos[0]
         return q
 
-    def _draw(self) -> None:
-        """Robot from the simulator and the ghost at the reference time (kinematic: the robot is the reference)."""
+    def _draw(self, throttle: bool = False) -> None:
+        """Robot from the simulator and the ghost at the reference time (kinematic: the robot is the reference).
+        With `throttle`, at most VIEW_HZ draws a second (wall clock)."""
+        now = time.perf_counter()
+        if throttle and now - self._last_draw < 1.0 / VIEW_HZ:
+            return
+        self._last_draw = now
         ghost = self._ghost_qpos()
         if self.sim is None:
             self.scene.update(ghost, None)
