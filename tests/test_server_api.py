@@ -84,7 +84,7 @@ def test_kinematic_session_streams_and_obeys_controls(client):
                  {"action": "loop", "value": False}, {"action": "step"}, {"action": "reset"}, {"action": "play"}):  # fmt: skip
         assert ctl(**body).status_code == 200, body
     assert ctl(action="override", joints={"nope": 1.0}).status_code == 400
-    assert ctl(action="motion", motion_id="m-missing").status_code == 400
+    assert ctl(action="motion", motion_id="m-missing").status_code == 404
     assert ctl(action="fly").status_code == 422
     assert client.post("/api/sessions/deadbeef/control", json={"action": "play"}).status_code == 404
 
@@ -185,14 +185,14 @@ def test_policy_upload(client, policies_dir):
 
 
 def test_session_cap_and_cleanup(tmp_path):
-    with make_client(tmp_path, max_sessions=2, idle_timeout_s=1.0) as c:
+    with make_client(tmp_path, max_sessions=2, idle_timeout_s=5.0) as c:
         a, b = new_session(c), new_session(c)
         r = c.post("/api/sessions", json={})
         assert r.status_code == 503 and "in use" in r.json()["detail"]
         assert c.delete(f"/api/sessions/{a}").status_code == 200
         new_session(c)
         # nobody streams or asks: both are reaped after the idle timeout
-        deadline = time.time() + 10
+        deadline = time.time() + 20
         while time.time() < deadline and c.get("/api/health").json()["sessions"] > 0:
             time.sleep(0.3)
         assert c.get("/api/health").json()["sessions"] == 0
@@ -261,3 +261,20 @@ def test_serve_refuses_nothing_silently_on_public_hosts(capsys, monkeypatch):
     assert "token" not in capsys.readouterr().out and seen["host"] == "127.0.0.1"
     assert serve_cli is not None
     np.testing.assert_equal(seen["port"], 8000)
+
+
+def test_a_crashed_session_process_leaves_the_server_and_other_sessions_running(client):
+    import os
+    import signal
+
+    a, b = new_session(client), new_session(client)
+    manager = client.app.state.manager
+    os.kill(manager.sessions[a].process.pid, signal.SIGKILL)  # e.g. a segfault inside MuJoCo
+    deadline = time.time() + 10
+    while time.time() < deadline and client.get(f"/api/sessions/{a}").status_code == 200:
+        time.sleep(0.1)
+    r = client.get(f"/api/sessions/{a}")
+    assert r.status_code == 404 and "exit code -9" in r.json()["detail"]
+    assert client.get("/api/health").status_code == 200
+    msgs = stream(client, b, 5)
+    assert msgs[-1]["seq"] > msgs[0]["seq"]

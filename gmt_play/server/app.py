@@ -6,10 +6,8 @@ from __future__ import annotations
 import asyncio
 import csv
 import io
-import tempfile
 import time
 from contextlib import asynccontextmanager
-from pathlib import Path
 from typing import Literal
 
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket, WebSocketDisconnect
@@ -66,7 +64,8 @@ async def _read_limited(upload: UploadFile, limit: int) -> bytes:
 
 def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps)
-    manager = SessionManager(catalog, config.max_sessions, config.idle_timeout_s, config.viser_port, not config.public)
+    manager = SessionManager(catalog, config.max_sessions, config.idle_timeout_s, config.viser_port,
+                             direct_view=not config.public, processes=config.session_processes)  # fmt: skip
 
     @asynccontextmanager
     async def lifespan(_: FastAPI):
@@ -182,8 +181,8 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         return {"closed": sid}
 
     @app.get("/api/sessions/{sid}/metrics.csv")
-    def metrics_csv(sid: str):
-        rows = list(manager.get(sid).metric_rows)
+    async def metrics_csv(sid: str):
+        rows = list(await asyncio.to_thread(lambda: manager.get(sid).metric_rows))
         buf = io.StringIO()
         first = ["step", "motion_time"]
         keys = first + sorted({k for r in rows for k in r} - set(first))
@@ -196,14 +195,10 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     @app.get("/api/sessions/{sid}/recording.rrd")
     async def recording(sid: str):
         s = manager.get(sid)
-        if s.sim is None or not s.records:
-            raise HTTPException(404, "nothing simulated yet in this session (kinematic playback has no recording)")
-        from gmt_play.sim.outputs import write_recording
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "session.rrd"
-            await asyncio.to_thread(write_recording, s.episode(), s.sim, path, f"session-{sid[:6]}")
-            data = path.read_bytes()
+        try:
+            data = await asyncio.to_thread(s.recording_bytes, config.data_dir / "recordings")
+        except ValueError as err:
+            raise HTTPException(404, str(err)) from None
         return Response(data, media_type="application/octet-stream",
                         headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.rrd"'})  # fmt: skip
 

@@ -30,6 +30,7 @@ class ServeConfig:
     idle_timeout_s: float = 30.0  # a session with no stream and no request for this long is closed
     csv_fps: float | None = None  # frame rate for dataset CSV files that do not say theirs
     web_dir: Path = REPO / "web"
+    session_processes: bool = True  # each session in its own process (isolation, all cores)
 
     @property
     def public(self) -> bool:

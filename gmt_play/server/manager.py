@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 
 from gmt_play.server.session import PlaygroundSession
+from gmt_play.server.worker import RemoteSession
 
 
 class SessionLimitError(RuntimeError):
@@ -14,14 +16,14 @@ class SessionLimitError(RuntimeError):
 
 class SessionManager:
     def __init__(self, catalog, max_sessions: int = 4, idle_timeout_s: float = 30.0, view_port: int = 0,
-                 direct_view: bool = True):  # fmt: skip
+                 direct_view: bool = True, processes: bool = True):  # fmt: skip
         self.catalog = catalog
         self.max_sessions = max_sessions
         self.idle_timeout_s = idle_timeout_s
         self.sessions: dict[str, PlaygroundSession] = {}
         self._lock = threading.Lock()
         self._starting = 0
-        self.view_port, self.direct_view = view_port, direct_view
+        self.view_port, self.direct_view, self.processes = view_port, direct_view, processes
         self._stop = threading.Event()
         self._reaper = threading.Thread(target=self._reap, name="session-reaper", daemon=True)
         self._reaper.start()
@@ -34,9 +36,13 @@ class SessionManager:
                 )
             self._starting += 1  # holds the slot during the (slow) start: two requests cannot both take it
         try:
-            s = PlaygroundSession(
-                self.catalog, motion_id, policy_id, view_port=self.view_port, direct_view=self.direct_view
-            )
+            if self.processes:
+                s = RemoteSession(
+                    self.catalog, uuid.uuid4().hex, motion_id, policy_id, self.view_port, self.direct_view
+                )
+            else:
+                s = PlaygroundSession(self.catalog, motion_id, policy_id, view_port=self.view_port,
+                                      direct_view=self.direct_view)  # fmt: skip
         finally:
             with self._lock:
                 self._starting -= 1
@@ -48,6 +54,8 @@ class SessionManager:
         s = self.sessions.get(sid)
         if s is None:
             raise KeyError(f"no session {sid!r} (closed, or never created)")
+        if getattr(s, "ended", None):
+            raise KeyError(f"session {sid!r} has ended: {s.ended}")
         s.last_seen = time.time()
         return s
 
@@ -65,7 +73,14 @@ class SessionManager:
         while not self._stop.wait(1.0):
             now = time.time()
             for sid, s in list(self.sessions.items()):
-                if s.stream_clients > 0 or s.scene.num_clients() > 0:
+                if getattr(s, "ended", None):  # its process died: nothing to wait for
+                    self.close(sid)
+                    continue
+                try:
+                    watched = s.stream_clients > 0 or s.scene.num_clients() > 0
+                except (KeyError, ValueError, TimeoutError):
+                    watched = False
+                if watched:
                     continue
                 if now - s.last_seen > self.idle_timeout_s:
                     self.close(sid)

@@ -43,7 +43,7 @@ class PlaygroundSession:
     """Created by the SessionManager; everything that touches MuJoCo runs on the session thread."""
 
     def __init__(self, catalog, motion_id: str, policy_id: str | None, owner: str | None = None,
-                 view_port: int = 0, direct_view: bool = True):  # fmt: skip
+                 view_port: int = 0, direct_view: bool = True, on_message=None):  # fmt: skip
         self.id = owner or uuid.uuid4().hex
         self.catalog = catalog
         self.created = time.time()
@@ -72,6 +72,7 @@ class PlaygroundSession:
         self.scene: SessionScene | None = None
         self._last_draw = 0.0
         self.view_port, self.direct_view = view_port, direct_view
+        self.on_message = on_message  # called with (seq, json text) for every published message
         self._setup(motion_id, policy_id)
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
         self._thread.start()
@@ -316,6 +317,8 @@ class PlaygroundSession:
             self.messages.append((self.seq, json.dumps(msg)))
             self.latest = msg
             self.new_message.notify_all()
+        if self.on_message is not None:
+            self.on_message(self.seq, self.messages[-1][1])
 
     # -- the thread ----------------------------------------------------------------------------------
 
@@ -372,8 +375,9 @@ class PlaygroundSession:
             "gating_message": None if (self.policy_entry and self.policy_entry.has_gating) else
             ("this policy has no gating output" if self.policy_entry else "no policy: kinematic playback"),
             "viser_path": f"/viser/{self.id}/",  # through the API server's port (always works)
-            # On a local playground the page may embed the view straight from its own port (cheaper).
-            "viser_port": self.scene.port if self.direct_view else None,
+            "viser_port": self.scene.port,  # the view's own port, on 127.0.0.1
+            # On a local playground the page may embed the view straight from its port (cheaper).
+            "viser_direct": self.direct_view,
             "status": self.status,
             "reason": self.reason,
             "playing": self.playing,
@@ -387,6 +391,21 @@ class PlaygroundSession:
 
     def episode(self) -> Episode:
         return Episode(records=list(self.records), reason=self.reason or "session")
+
+    def recording_bytes(self, data_dir) -> bytes:
+        """A rerun recording of the last HISTORY_STEPS simulated steps (written under data_dir, then read)."""
+        import tempfile
+        from pathlib import Path
+
+        from gmt_play.sim.outputs import write_recording
+
+        if self.sim is None or not self.records:
+            raise ValueError("nothing simulated yet in this session (kinematic playback has no recording)")
+        Path(data_dir).mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=data_dir) as tmp:
+            path = Path(tmp) / "session.rrd"
+            write_recording(self.episode(), self.sim, path, f"session-{self.id[:6]}")
+            return path.read_bytes()
 
     def close(self) -> None:
         if self._closed:

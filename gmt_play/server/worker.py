@@ -1,0 +1,241 @@
+"""Sessions in their own processes: a crash or a slow simulation in one session cannot take the
+server or the other sessions with it, and sessions use all cores (no shared GIL).
+
+The API process talks to a worker through a duplex pipe: commands go in and are answered with the
+session state; stream messages come out as they are published. `RemoteSession` offers the same
+interface the API uses on an in-process `PlaygroundSession`.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import multiprocessing as mp
+import threading
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from gmt_play.server.catalog import MotionEntry, PolicyEntry
+from gmt_play.server.session import HISTORY_STEPS, MESSAGE_BACKLOG
+
+START_TIMEOUT_S = 60.0
+
+
+class SessionEnded(KeyError):
+    pass
+
+
+class _WorkerCatalog:
+    """The catalog as seen inside a worker: entries the API process sent, motions loaded from their files."""
+
+    def __init__(self):
+        self.motions: dict[str, MotionEntry] = {}
+        self.policies: dict[str, PolicyEntry] = {}
+        self._cache: dict = {}
+
+    def add(self, entries: dict) -> None:
+        for d in entries.get("motions", []):
+            self.motions[d["id"]] = MotionEntry(**d)
+        for d in entries.get("policies", []):
+            self.policies[d["id"]] = PolicyEntry(**d)
+
+    def get_motion(self, motion_id: str, owner=None):
+        from gmt_play.motion.io import load_motion
+
+        e = self.motions.get(motion_id)
+        if e is None:
+            raise KeyError(f"no motion {motion_id!r}")
+        if motion_id not in self._cache:
+            self._cache[motion_id] = load_motion(e.path, fps=e.fps if e.path.endswith(".csv") else None, name=e.name)
+        return e, self._cache[motion_id]
+
+    def get_policy(self, policy_id: str, owner=None):
+        e = self.policies.get(policy_id)
+        if e is None:
+            raise KeyError(f"no policy {policy_id!r}")
+        return e
+
+
+def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries: dict, view_port: int,
+                 direct_view: bool) -> None:  # fmt: skip
+    from gmt_play.server.session import PlaygroundSession
+
+    lock = threading.Lock()
+
+    def send(msg) -> None:
+        with lock:
+            conn.send(msg)
+
+    catalog = _WorkerCatalog()
+    catalog.add(entries)
+    try:
+        session = PlaygroundSession(catalog, motion_id, policy_id, owner=sid, view_port=view_port,
+                                    direct_view=direct_view, on_message=lambda seq, text: send(("msg", seq, text)))  # fmt: skip
+    except Exception as err:
+        send(("started", str(err), None))
+        return
+    send(("started", None, session.state()))
+    while True:
+        try:
+            kind, rid, action, args, more = conn.recv()
+        except (EOFError, OSError):
+            break
+        catalog.add(more or {})
+        try:
+            if action == "close":
+                session.close()
+                send(("ack", rid, None, None))
+                break
+            if action == "state":
+                result = {**session.state(), "view_clients": session.scene.num_clients()}
+            elif action == "metrics":
+                result = list(session.metric_rows)
+            elif action == "recording":
+                result = session.recording_bytes(args["data_dir"])
+            else:
+                session.command(action, **args)
+                result = session.state()
+            send(("ack", rid, None, result))
+        except Exception as err:  # reported to the caller; the session lives on
+            send(("ack", rid, f"{type(err).__name__}: {err}" if not isinstance(err, ValueError) else str(err), None))
+    session.close()
+
+
+class _SceneInfo:
+    """What the API needs of a remote session's 3D view."""
+
+    def __init__(self, remote: RemoteSession):
+        self._remote = remote
+
+    @property
+    def port(self) -> int:
+        return self._remote._view_port
+
+    def num_clients(self) -> int:
+        return int(self._remote.call("state").get("view_clients", 0))
+
+
+class RemoteSession:
+    def __init__(self, catalog, sid: str, motion_id: str, policy_id: str | None, view_port: int, direct_view: bool):
+        self.id = sid
+        self.catalog = catalog
+        self.created = self.last_seen = time.time()
+        self.stream_clients = 0
+        self.messages: collections.deque[tuple[int, str]] = collections.deque(maxlen=MESSAGE_BACKLOG)
+        self.seq = 0
+        self.ended: str | None = None
+        self._pending: dict[int, list] = {}
+        self._ids = itertools.count()
+        self._send_lock = threading.Lock()
+        ctx = mp.get_context("spawn")  # MuJoCo, onnxruntime and viser threads are not fork-safe
+        self._conn, child = ctx.Pipe()
+        entries = self._entries(motion_ids=[motion_id], policy_ids=[policy_id] if policy_id else [])
+        self.process = ctx.Process(
+            target=_worker_main, args=(child, sid, motion_id, policy_id, entries, view_port, direct_view),
+            name=f"gmt-play-session-{sid[:6]}", daemon=True,
+        )  # fmt: skip
+        self.process.start()
+        child.close()
+        if not self._conn.poll(START_TIMEOUT_S):
+            self.process.kill()
+            raise RuntimeError("the session process did not start in time")
+        while True:  # the session thread may publish before the worker reports that it started
+            msg = self._conn.recv()
+            if msg[0] == "started":
+                _, error, state = msg
+                break
+            if msg[0] == "msg":
+                self.messages.append((msg[1], msg[2]))
+                self.seq = msg[1]
+        if error:
+            self.process.join(5)
+            raise ValueError(error)
+        self._state = state
+        self._view_port = int(state["viser_port"])
+        self.scene = _SceneInfo(self)
+        self._reader = threading.Thread(target=self._read, name=f"session-reader-{sid[:6]}", daemon=True)
+        self._reader.start()
+        self.last_seen = time.time()  # starting a process takes seconds: idle time counts from now
+
+    def _entries(self, motion_ids=(), policy_ids=()) -> dict:
+        out: dict = {"motions": [], "policies": []}
+        for mid in motion_ids:
+            e, _ = self.catalog.get_motion(mid, self.id)
+            out["motions"].append(asdict(e))
+        for pid in policy_ids:
+            out["policies"].append(asdict(self.catalog.get_policy(pid, self.id)))
+        return out
+
+    def _read(self) -> None:
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            if msg[0] == "msg":
+                self.messages.append((msg[1], msg[2]))
+                self.seq = msg[1]
+            elif msg[0] == "ack":
+                slot = self._pending.get(msg[1])
+                if slot is not None:
+                    slot[1], slot[2] = msg[2], msg[3]
+                    slot[0].set()
+        self.process.join(1.0)
+        code = self.process.exitcode
+        self.ended = "closed" if code == 0 else f"the simulation process stopped (exit code {code})"
+        for slot in list(self._pending.values()):
+            slot[1] = self.ended
+            slot[0].set()
+
+    def call(self, action: str, timeout: float = 30.0, entries: dict | None = None, **args):
+        if self.ended:
+            raise SessionEnded(f"session {self.id!r} has ended: {self.ended}")
+        rid = next(self._ids)
+        slot = [threading.Event(), None, None]
+        self._pending[rid] = slot
+        try:
+            with self._send_lock:
+                self._conn.send(("cmd", rid, action, args, entries))
+            if not slot[0].wait(timeout):
+                raise TimeoutError(f"session did not answer {action!r} within {timeout:g} s")
+        finally:
+            self._pending.pop(rid, None)
+        if slot[1]:
+            raise ValueError(slot[1])
+        return slot[2]
+
+    # -- the interface app.py uses ---------------------------------------------------------------
+
+    def command(self, action: str, **args) -> None:
+        self.last_seen = time.time()
+        ids = args.get("motion_ids") or ([args["motion_id"]] if args.get("motion_id") else [])
+        pol = [args["policy_id"]] if action == "policy" and args.get("policy_id") else []
+        self._state = self.call(action, entries=self._entries(ids, pol), **args)
+        self._view_port = int(self._state["viser_port"])  # a policy of another robot variant gets a new view
+
+    def state(self) -> dict:
+        self.last_seen = time.time()
+        s = self.call("state")
+        s.pop("view_clients", None)
+        return s
+
+    @property
+    def metric_rows(self) -> list[dict]:
+        return self.call("metrics")
+
+    def recording_bytes(self, data_dir: Path) -> bytes:
+        return self.call("recording", timeout=120, data_dir=str(data_dir))
+
+    def close(self) -> None:
+        if not self.ended:
+            try:
+                self.call("close", timeout=10)
+            except (ValueError, TimeoutError, SessionEnded):
+                pass
+        self.process.join(5)
+        if self.process.is_alive():
+            self.process.kill()
+
+
+__all__ = ["RemoteSession", "SessionEnded", "HISTORY_STEPS"]
