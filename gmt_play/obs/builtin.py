@@ -67,18 +67,25 @@ def motion_target_terms() -> list[TermSpec]:
     ]
 
 
-# gmt-play student layout: proprio (74), 20-step proprio history, next frame g_t (59), and a 2 s
-# future window of g (every 5th control step: 20 frames) that the policy's conv encoder reads.
+def gmt_play_spec(next_frame: bool = True, window_offsets: list[int] | None = None, history: int = 20,
+                  name: str = "gmt-play") -> ObsSpec:  # fmt: skip
+    """This project's student layout; training builds its observations from the same arguments.
+
+    proprio (74), `history` steps of proprio, the next frame g (offset 1, 59 values) and a future
+    window of g at `window_offsets` (policy steps) that the policy's conv encoder reads."""
+    window = GMT_PLAY_WINDOW if window_offsets is None else list(window_offsets)
+    items = [*gmt_proprio(), HistoryGroup(length=history, terms=gmt_proprio(), name="proprio_history")]
+    if next_frame:
+        items.append(ReferenceGroup(offsets=[1], terms=motion_target_terms(), name="next_frame"))
+    if window:
+        items.append(ReferenceGroup(offsets=window, terms=motion_target_terms(), name="future_window"))
+    size = 74 * (1 + history) + 59 * (int(next_frame) + len(window))
+    return ObsSpec(name=name, items=items, description=f"gmt-play student: proprio 74, history {history}x74, "
+                   f"next frame {59 if next_frame else 0}, window {len(window)}x59 = {size}.")  # fmt: skip
+
+
+# Default: 2 s future window, every 5th control step (20 frames).
 GMT_PLAY_WINDOW = list(range(1, 101, 5))
-GMT_PLAY = ObsSpec(
-    name="gmt-play",
-    description="gmt-play student: proprio 74, history 20x74, next frame 59, window 20x59 = 2793.",
-    items=[
-        *gmt_proprio(),
-        HistoryGroup(length=20, terms=gmt_proprio(), name="proprio_history"),
-        ReferenceGroup(offsets=[1], terms=motion_target_terms(), name="next_frame"),
-        ReferenceGroup(offsets=GMT_PLAY_WINDOW, terms=motion_target_terms(), name="future_window"),
-    ],
-)
+GMT_PLAY = gmt_play_spec()
 
 BUILTIN_SPECS: dict[str, ObsSpec] = {s.name: s for s in (GMT_OFFICIAL, MJLAB_TRACKING, GMT_PLAY)}

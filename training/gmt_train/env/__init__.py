@@ -1,0 +1,1 @@
+"""The vectorised MuJoCo tracking environment for GMT training."""
