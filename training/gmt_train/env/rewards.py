@@ -18,7 +18,8 @@ def compute_rewards(cfg: RewardConfig, *, q, qd, ref_q, ref_qd, root_quat, ref_r
     terms = {
         "joint_pos": cfg.w_joint_pos * np.exp(-cfg.k_joint_pos * ((ref_q - q) ** 2).sum(axis=1)),
         "joint_vel": cfg.w_joint_vel * np.exp(-cfg.k_joint_vel * ((ref_qd - qd) ** 2).sum(axis=1)),
-        "root_pose": cfg.w_root_pose * np.exp(-cfg.k_root_pose * ((rr - r) ** 2 + (rp - p) ** 2 + (ref_height - height) ** 2)),
+        "root_pose": cfg.w_root_pose
+        * np.exp(-cfg.k_root_pose * ((rr - r) ** 2 + (rp - p) ** 2 + (ref_height - height) ** 2)),
         "root_vel": cfg.w_root_vel * np.exp(-cfg.k_root_vel * ((vr - v) ** 2).sum(axis=1)),
         "key_body": cfg.w_key_body * np.exp(-cfg.k_key_body * key_sq_err),
         "alive": np.full(len(q), cfg.w_alive),

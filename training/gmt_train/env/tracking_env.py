@@ -280,7 +280,8 @@ class TrackingEnv:
         self.history[:, -1] = prop
         t_teacher = torch.from_numpy(teacher)
         return TensorDict(
-            {"teacher": t_teacher, "critic": t_teacher, "student": torch.from_numpy(student)}, batch_size=[self.num_envs]
+            {"teacher": t_teacher, "critic": t_teacher, "student": torch.from_numpy(student)},
+            batch_size=[self.num_envs],
         )
 
     def get_observations(self):

@@ -1,0 +1,214 @@
+"""Training environment: determinism, reference-state init, rewards, terminations, randomisation,
+Adaptive Sampling formulas, observation parity with the runtime, and the Ray runner."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from gmt_train.data import SHIPPED, load_training_motions
+from gmt_train.env import adaptive_sampling as adaptive
+from gmt_train.env.config import EnvConfig, RandomizationConfig, RewardConfig
+from gmt_train.env.rewards import compute_rewards
+from gmt_train.env.tracking_env import TrackingEnv
+
+from gmt_play.motion.io import load_motion
+from gmt_play.motion.library import MotionState
+from gmt_play.obs import GMT_PLAY, ObsBuilder, ObsContext
+from gmt_play.robot.presets import get_preset
+
+pytest.importorskip("tensordict", reason="training extras not installed: pip install -e '.[train]'")
+
+
+@pytest.fixture(scope="module")
+def motions():
+    return [load_motion(SHIPPED.parent / f"{n}.npz") for n in ("stand", "walk_forward", "squat")]
+
+
+def quiet(n=16, **kw) -> EnvConfig:
+    return EnvConfig(num_envs=n, randomization=RandomizationConfig.off(), init_noise_joint=0.0,
+                     init_noise_root_xy=0.0, **kw)  # fmt: skip
+
+
+def test_shipped_dataset_loads_as_23_dof():
+    ms = load_training_motions()
+    assert len(ms) == 7 and all(m.joint_set == "g1_23dof" for m in ms)
+
+
+def test_determinism_with_a_fixed_seed(motions):
+    outs = []
+    for _ in range(2):
+        env = TrackingEnv(motions, EnvConfig(num_envs=8, seed=3))
+        rng = np.random.default_rng(0)
+        for _ in range(15):
+            o, r, d, _ = env.step(torch.from_numpy(rng.normal(scale=0.5, size=(8, 23)).astype(np.float32)))
+        outs.append((o["teacher"].numpy().copy(), o["student"].numpy().copy(), r.numpy().copy()))
+    for a, b in zip(*outs):
+        np.testing.assert_array_equal(a, b)
+    other = TrackingEnv(motions, EnvConfig(num_envs=8, seed=4))
+    assert not np.array_equal(other.get_observations()["teacher"].numpy(), outs[0][0])
+
+
+def test_reset_puts_the_robot_on_the_reference(motions):
+    env = TrackingEnv(motions, quiet(12))
+    ref = env.lib.query(env.clip, env.motion_time, loop=False)
+    err = np.linalg.norm(env.key_bodies() - ref.key_body_pos, axis=-1)
+    assert err.max() < 0.01, f"key bodies {err.max() * 1000:.1f} mm off the reference"
+
+
+def test_tracking_rewards_are_one_for_perfect_tracking():
+    cfg = RewardConfig(w_joint_pos=1, w_joint_vel=1, w_root_pose=1, w_root_vel=1, w_key_body=1)
+    n = 5
+    rng = np.random.default_rng(0)
+    q, qd = rng.normal(size=(n, 23)), rng.normal(size=(n, 23))
+    rq = rng.normal(size=(n, 4))
+    rq /= np.linalg.norm(rq, axis=1, keepdims=True)
+    h, v = rng.uniform(0.5, 0.9, n), rng.normal(size=(n, 3))
+    total, terms = compute_rewards(
+        cfg, q=q, qd=qd, ref_q=q, ref_qd=qd, root_quat=rq, ref_root_quat=rq, height=h, ref_height=h, lin_vel=v,
+        ref_lin_vel=v, key_sq_err=np.zeros(n), foot_speed=np.zeros((n, 2)), contact=np.ones((n, 2), bool),
+        qdd=np.zeros((n, 23)), action=np.zeros((n, 23)), prev_action=np.zeros((n, 23)),
+    )  # fmt: skip
+    for k in ("joint_pos", "joint_vel", "root_pose", "root_vel", "key_body"):
+        np.testing.assert_allclose(terms[k], 1.0)
+    _, worse = compute_rewards(
+        cfg, q=q + 0.3, qd=qd, ref_q=q, ref_qd=qd, root_quat=rq, ref_root_quat=rq, height=h, ref_height=h,
+        lin_vel=v, ref_lin_vel=v, key_sq_err=np.full(n, 0.01), foot_speed=np.ones((n, 2)),
+        contact=np.ones((n, 2), bool), qdd=np.zeros((n, 23)), action=np.ones((n, 23)), prev_action=np.zeros((n, 23)),
+    )  # fmt: skip
+    assert np.all(worse["joint_pos"] < 1) and np.all(worse["key_body"] < 1)
+    assert np.all(worse["foot_slip"] < 0) and np.all(worse["action_rate"] < 0)
+
+
+def test_terminations(motions):
+    env = TrackingEnv(motions, quiet(6, episode_s=0.2))
+    # fall: the pelvis dropped below 0.3 m
+    env.state[0, 3] = 0.2
+    # tracking: env 1 teleported 2 m away from its reference (key bodies follow the root)
+    env.state[1, 1] += 2.0
+    env._refresh_sensors(np.array([0, 1]))
+    info = env._evaluate()
+    assert info.fell[0] and info.dones[0] and not info.time_outs[0]
+    assert not info.tracking_failed[1]  # local-frame errors ignore a whole-body shift...
+    env.state[1, 1] -= 2.0
+    env.sampler.c[:] = 1.0  # mastered clips: the threshold tightens to 0.25 m
+    qa = env.qadr
+    env.state[1, 1 + qa[15:19]] += 1.5  # ...but not arms 1.5 rad off the reference
+    env._refresh_sensors(np.array([1]))
+    info = env._evaluate()
+    assert info.tracking_failed[1] and info.dones[1]
+    # time-out at the end of the episode (0.2 s = 10 steps) counts as completion, not failure
+    env = TrackingEnv(motions, quiet(4, episode_s=0.2))
+    hold = torch.zeros(4, 23)
+    for _ in range(10):
+        _, _, dones, extras = env.step(hold)
+    assert dones.all() and extras["time_outs"].all()
+
+
+def test_randomization_stays_in_range(motions):
+    r = RandomizationConfig(model_pool=24)
+    env = TrackingEnv(motions, EnvConfig(num_envs=32, randomization=r))
+    p = np.stack([v.params for v in env.pool.variants])
+    assert np.all((p[:, 0] >= -3) & (p[:, 0] <= 3)) and p[:, 0].std() > 0.5
+    assert np.all(np.abs(p[:, 1:4]) <= 0.05)
+    assert np.all((p[:, 4] >= 0.1) & (p[:, 4] <= 2.0))
+    ks = np.stack([v.kp_scale for v in env.pool.variants])
+    assert np.all((ks >= 0.8) & (ks <= 1.2))
+    for v in env.pool.variants:
+        assert np.all(np.abs(v.model.opt.gravity - [0, 0, -9.81]) <= 0.1 + 1e-9)
+        assert v.model.hfield_data.min() >= 0 and v.model.hfield_data.max() <= 1  # x hfield z size 0.02 m
+    assert env.pool.base.hfield_size[0, 2] == pytest.approx(0.02)
+    assert np.all(env.delay_steps <= round(0.02 / env.cfg.physics_dt))
+    # pushes change the base velocity by at most 1 m/s
+    env.next_push[:] = 0.0
+    before = env.qvel[:, :2].copy()
+    env._push()
+    assert np.all(np.linalg.norm(env.qvel[:, :2] - before, axis=1) <= 1.0 + 1e-9)
+    off = TrackingEnv(motions, EnvConfig(num_envs=4, randomization=RandomizationConfig.off()))
+    assert len(off.pool.variants) == 1 and np.all(off.pool.variants[0].params[:4] == 0)
+
+
+def test_adaptive_sampling_formulas():
+    assert adaptive.error_threshold(10.0) == pytest.approx(0.6)
+    assert adaptive.error_threshold(1.0) == pytest.approx(0.25)
+    c = 5.5
+    assert adaptive.error_threshold(c) == pytest.approx(0.25 * np.exp((c - 1) / 9 * np.log(0.6 / 0.25)))
+    np.testing.assert_allclose(adaptive.sampling_level([1.0, 1.0, 3.0], [0.075, 0.3, 0.1]), [0.5**5, 1.0, 3.0])
+    s = adaptive.AdaptiveSampler(np.array([5.0, 23.0]), adaptive.SamplingConfig(), np.random.default_rng(0))
+    assert s.c.max() == 10.0 and np.all(s.end - s.start <= 10.0 + 1e-9)
+    long_pieces = s.clip == 1
+    assert long_pieces.sum() >= 3 and s.start[long_pieces].min() == 0.0  # 23 s: cut with a random offset
+    assert s.end[long_pieces].max() == pytest.approx(23.0)
+    sub = np.array([0, 0, 1])
+    s.update(sub, completed=np.array([True, True, False]), max_key_error=np.array([0.1, 0.1, 0.4]))
+    assert s.c[0] == pytest.approx(10 * 0.99**2) and s.c[1] == 10.0  # completed twice; failure keeps its level
+    for _ in range(400):
+        s.update(np.array([0]), np.array([True]), np.array([0.03]))
+    assert s.c[0] == 1.0  # floor
+    p = s.probabilities()
+    assert p.sum() == pytest.approx(1.0) and p[0] < p[1]  # mastered clip is sampled less
+    uniform = adaptive.AdaptiveSampler(
+        np.array([5.0, 23.0]), adaptive.SamplingConfig(adaptive=False), np.random.default_rng(0)
+    )
+    assert np.allclose(uniform.probabilities(), 1 / uniform.num_subclips)
+    assert set(s.stats()) >= {"entropy", "top", "mean_level"}
+
+
+def test_student_observation_matches_the_runtime_spec(motions):
+    """The exported policy reads `gmt-play` observations at run time: training must build the same."""
+    env = TrackingEnv(motions, quiet(3))
+    builder = ObsBuilder(GMT_PLAY, 23, 23)
+    assert env.obs_sizes["student"] == builder.size
+    from gmt_play.sim.reference import LibReference
+
+    default = get_preset("gmt").array("default_pos")
+    rng = np.random.default_rng(1)
+    for step in range(4):
+        i = 1
+        ref = LibReference(env.lib, int(env.clip[i]), loop=False)
+        ctx = ObsContext(
+            step=int(env.episode_length_buf[i]), control_dt=env.cfg.control_dt, joint_pos=env.qpos[i, env.qadr].copy(),
+            joint_vel=env.qvel[i, env.vadr].copy(), default_pos=default, imu_quat=env.sensor("imu_quat")[i].copy(),
+            imu_gyro=env.sensor("imu_ang_vel")[i].copy(), imu_lin_vel=env.sensor("imu_lin_vel")[i].copy(),
+            last_action=env.last_action[i].copy(), root_pos=env.qpos[i, :3].copy(), root_quat=env.qpos[i, 3:7].copy(),
+            root_lin_vel=env.qvel[i, :3].copy(), reference=ref, motion_time=float(env.motion_time[i]),
+        )  # fmt: skip
+        expected = builder.build(ctx)
+        builder.commit()
+        got = env.get_observations()["student"][i].numpy()
+        np.testing.assert_allclose(got, expected, atol=2e-5, err_msg=f"step {step}: {builder.layout()}")
+        env.step(torch.from_numpy(rng.normal(scale=0.3, size=(3, 23)).astype(np.float32)))
+
+
+def test_teacher_observation_layout(motions):
+    env = TrackingEnv(motions, quiet(2))
+    # proprio 74 + privileged (3 + 1 + 27 + 2 + 6 + 46) + next frame and window 21 x 59
+    assert env.obs_sizes["teacher"] == 74 + 85 + 21 * 59
+    ablation = TrackingEnv(motions, replace(quiet(2), obs=replace(EnvConfig().obs, window_steps=0)))
+    assert ablation.obs_sizes["teacher"] == 74 + 85 + 59  # next frame only
+
+
+def test_ray_runner_matches_the_in_process_runner(motions):
+    pytest.importorskip("ray")
+    from gmt_train.env.runners import ShardedEnv
+
+    cfg = EnvConfig(num_envs=8, seed=11)
+    rng = np.random.default_rng(0)
+    actions = [torch.from_numpy(rng.normal(scale=0.4, size=(8, 23)).astype(np.float32)) for _ in range(6)]
+    results = {}
+    for backend in ("local", "ray"):
+        env = ShardedEnv(motions, cfg, workers=2, backend=backend)
+        for a in actions:
+            o, r, d, _ = env.step(a)
+        results[backend] = (
+            o["teacher"].numpy().copy(),
+            o["student"].numpy().copy(),
+            r.numpy().copy(),
+            d.numpy().copy(),
+        )
+        env.close()
+    for a, b in zip(results["local"], results["ray"]):
+        np.testing.assert_array_equal(a, b)
+    assert MotionState is not None

@@ -1,0 +1,64 @@
+"""`gmt-train curate`: the paper's two-stage data curation.
+
+Stage 1, rules: gmt_play.motion.filter (root roll/pitch beyond thresholds, abnormal root height).
+Stage 2, policy: clips a trained policy fails to complete in sim-to-sim (gmt-play eval) are removed.
+The kept clips are written as a manifest (paths relative to it), with a report of what was removed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from gmt_play.motion.dataset import expand
+from gmt_play.motion.filter import FilterConfig, filter_motion
+
+
+def main(args) -> int:
+    from gmt_play.motion.dataset import load_entry
+
+    entries = expand([Path(p) for p in args.data])
+    kept, removed = [], []
+    for e in entries:
+        try:
+            m = load_entry(e, fps=args.fps)
+        except ValueError as err:
+            removed.append({"clip": str(e.path), "stage": "load", "reason": str(err)})
+            continue
+        verdict = filter_motion(m, FilterConfig())
+        if verdict.passed:
+            kept.append(e)
+        else:
+            removed.append({"clip": str(e.path), "stage": "rules", "reason": "; ".join(verdict.reasons)})
+    print(f"stage 1 (rules): {len(kept)} kept, {len(removed)} removed")
+    if args.policy:
+        from gmt_play.evaluation.runner import EvalJob, EvalSetup, run_jobs
+        from gmt_play.sim.options import SimOptions
+
+        jobs = [EvalJob(i, str(e.path), SimOptions()) for i, e in enumerate(kept)]
+        results = run_jobs(EvalSetup(args.policy, args.config, fps=args.fps), jobs, workers=args.workers)
+        survivors = []
+        for e, r in zip(kept, results):
+            if r.summary.get("success"):
+                survivors.append(e)
+            else:
+                removed.append({"clip": str(e.path), "stage": "policy", "reason": r.summary.get("reason"),
+                                "completion": r.summary.get("completion")})  # fmt: skip
+        print(f"stage 2 (policy {Path(args.policy).name}): {len(survivors)} kept, {len(kept) - len(survivors)} removed")
+        kept = survivors
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    lines = ["# Curated by gmt-train curate", f"name = {json.dumps(out.stem)}", ""]
+    for e in kept:
+        rel = os.path.relpath(Path(e.path).resolve(), out.parent.resolve())
+        lines += ["[[clips]]", f"path = {json.dumps(rel)}", f"name = {json.dumps(e.name)}",
+                  f"weight = {e.weight}", f"category = {json.dumps(e.category)}"]  # fmt: skip
+        if e.fps or args.fps:
+            lines.append(f"fps = {e.fps or args.fps}")
+        lines.append("")
+    out.write_text("\n".join(lines))
+    report = out.with_suffix(".removed.json")
+    report.write_text(json.dumps(removed, indent=2))
+    print(f"wrote {out} ({len(kept)} clips) and {report} ({len(removed)} removed)")
+    return 0
