@@ -15,7 +15,12 @@ from gmt_train.env.config import EnvConfig
 
 
 def _rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """Current resident memory (not the peak, which only grows), from /proc when available."""
+    try:
+        pages = int(open("/proc/self/statm").read().split()[1])
+        return pages * resource.getpagesize() / 2**20
+    except OSError:  # pragma: no cover - not Linux
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def raw_ceiling(env, steps: int, threads: int) -> float:
@@ -40,24 +45,34 @@ def raw_ceiling(env, steps: int, threads: int) -> float:
     return n * steps / (time.perf_counter() - t)
 
 
-def run(motions, env_counts=(64, 256, 1024), workers=(1, 2), steps: int = 30) -> list[dict]:
+def run(motions, env_counts=(64, 256, 1024), workers=(1, 2), steps: int = 30, backend: str = "threads") -> list[dict]:
+    """`threads`: one process, MuJoCo rollout threads = workers. `ray`: Ray shards (processes), one
+    core each; the ceiling is then the bare rollout with as many threads, in this process."""
+    from gmt_train.env.runners import ShardedEnv
     from gmt_train.env.tracking_env import TrackingEnv
 
     rows = []
     for n in env_counts:
         for w in workers:
+            import gc
+
+            gc.collect()
             before = _rss_mb()
-            env = TrackingEnv(motions, EnvConfig(num_envs=n, threads=w))
+            local = TrackingEnv(motions, EnvConfig(num_envs=n, threads=w))
+            local.step(torch.zeros(n, 23))  # buffers touched once
             mem = (_rss_mb() - before) / n
+            env = local if backend == "threads" else ShardedEnv(motions, EnvConfig(num_envs=n), workers=w, backend="ray")
             a = torch.zeros(n, 23)
             env.step(a)
             t = time.perf_counter()
             for _ in range(steps):
                 env.step(a)
             sps = n * steps / (time.perf_counter() - t)
-            ceiling = raw_ceiling(env, steps, w)
-            rows.append({"num_envs": n, "workers": w, "samples_per_s": sps, "raw_physics_ceiling": ceiling,
-                         "ratio": sps / ceiling, "memory_mb_per_env": max(mem, 0.0)})  # fmt: skip
+            if env is not local:
+                env.close()
+            ceiling = raw_ceiling(local, steps, w)
+            rows.append({"num_envs": n, "workers": w, "backend": backend, "samples_per_s": sps,
+                         "raw_physics_ceiling": ceiling, "ratio": sps / ceiling, "memory_mb_per_env": max(mem, 0.0)})  # fmt: skip
             print(f"  N={n:5d} workers={w}: {sps:8.0f} samples/s, ceiling {ceiling:8.0f} ({sps / ceiling:.0%}), "
                   f"~{max(mem, 0):.2f} MB/env", flush=True)  # fmt: skip
     for n in env_counts:
@@ -73,7 +88,8 @@ def main(args) -> int:
 
     motions = load_training_motions(args.data)
     counts = tuple(int(x) for x in args.envs.split(","))
-    rows = run(motions, counts, tuple(int(x) for x in args.workers.split(",")), args.steps)
+    print(f"gmt-train bench: {len(motions)} clips, backend {args.backend}", flush=True)
+    rows = run(motions, counts, tuple(int(x) for x in args.workers.split(",")), args.steps, args.backend)
     if args.json:
         print(json.dumps(rows, indent=2))
     return 0

@@ -14,6 +14,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--envs", default="64,256,1024")
     b.add_argument("--workers", default="1,2", help="rollout threads (processes with Ray: see README)")
     b.add_argument("--steps", type=int, default=30)
+    b.add_argument("--backend", choices=["threads", "ray"], default="threads")
     b.add_argument("--json", action="store_true")
     b.set_defaults(func=lambda a: __import__("gmt_train.bench", fromlist=["main"]).main(a))
     c = sub.add_parser("curate", help="the paper's two-stage data curation: rule filter, then policy failures")

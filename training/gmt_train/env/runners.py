@@ -15,6 +15,11 @@ from gmt_train.env.tracking_env import TrackingEnv
 
 SEED_STRIDE = 1000
 
+try:
+    from rsl_rl.env import VecEnv as _VecEnvBase
+except ImportError:  # pragma: no cover
+    _VecEnvBase = object
+
 
 def shard_configs(config: EnvConfig, workers: int) -> list[EnvConfig]:
     if config.num_envs % workers:
@@ -42,7 +47,7 @@ class _ShardCore:
                 self.env.episode_length_buf.numpy())  # fmt: skip
 
 
-class ShardedEnv:
+class ShardedEnv(_VecEnvBase):
     """rsl-rl VecEnv over shards; `backend` is "local" (in-process) or "ray" (actors)."""
 
     def __init__(self, motions: list[Motion], config: EnvConfig, workers: int = 2, backend: str = "local",
@@ -99,7 +104,8 @@ class ShardedEnv:
         dones = torch.from_numpy(np.concatenate([r[2] for r in results]))
         time_outs = torch.from_numpy(np.concatenate([r[3] for r in results]))
         self.episode_length_buf = torch.from_numpy(np.concatenate([r[5] for r in results]))
-        log = {k: float(np.mean([r[4][k] for r in results])) for k in results[0][4]}
+        keys = set().union(*(r[4] for r in results))
+        log = {k: float(np.mean([r[4][k] for r in results if k in r[4]])) for k in keys}
         return self._obs, rewards, dones, {"time_outs": time_outs, "log": log}
 
     def close(self) -> None:

@@ -27,6 +27,11 @@ from gmt_train.env.rewards import compute_rewards
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
+try:  # the learner's interface; the environment works without rsl-rl installed too
+    from rsl_rl.env import VecEnv as _VecEnvBase
+except ImportError:  # pragma: no cover
+    _VecEnvBase = object
+
 
 @dataclass
 class StepInfo:
@@ -38,7 +43,7 @@ class StepInfo:
     tracking_failed: np.ndarray
 
 
-class TrackingEnv:
+class TrackingEnv(_VecEnvBase):
     def __init__(self, motions: list[Motion], config: EnvConfig | None = None, device: str = "cpu"):
         self.cfg = config or EnvConfig()
         c = self.cfg
@@ -190,12 +195,24 @@ class TrackingEnv:
             self.reset_envs(done_ids)
         self.prev_qd = self.qvel[:, self.vadr].copy()
         self._obs = self._observations()
-        extras = {
-            "time_outs": torch.from_numpy(info.time_outs),
-            "log": {f"/reward/{k}": float(v.mean()) for k, v in info.terms.items()}
-            | {"/episode/fall_rate": float(info.fell.mean()), "/episode/tracking_fail_rate": float(info.tracking_failed.mean())},
-        }  # fmt: skip
+        extras = {"time_outs": torch.from_numpy(info.time_outs), "log": self._log(info)}
         return self._obs, torch.from_numpy(info.rewards.astype(np.float32)), torch.from_numpy(info.dones), extras
+
+    def _log(self, info: StepInfo) -> dict[str, float]:
+        """Per-term rewards, episode outcomes, the randomisation in effect and the sampling distribution."""
+        log = {f"/reward/{k}": float(v.mean()) for k, v in info.terms.items()}
+        log["/episode/fall_rate"] = float(info.fell.mean())
+        log["/episode/tracking_fail_rate"] = float(info.tracking_failed.mean())
+        params = np.stack([self.pool.variants[k].params for k in self.env_model])
+        for i, name in enumerate(("base_mass_delta", "base_com_x", "base_com_y", "base_com_z", "friction", "gravity_z")):
+            log[f"/dr/{name}"] = float(params[:, i].mean())
+        log["/dr/action_delay_steps"] = float(self.delay_steps.mean())
+        if self.episode_length_buf[0] % 50 == 0:  # the distribution changes slowly; log it once a second
+            st = self.sampler.stats()
+            log["/sampling/entropy"] = st["entropy"]
+            log["/sampling/mean_level"] = st["mean_level"]
+            log["/sampling/mastered"] = float(st["mastered"])
+        return log
 
     def _reference(self, offsets: np.ndarray | None = None):
         t = self.motion_time
