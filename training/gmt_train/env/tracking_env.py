@@ -119,13 +119,14 @@ class TrackingEnv(_VecEnvBase):
 
     # -- resets ---------------------------------------------------------------------------------------
 
-    def reset_envs(self, ids: np.ndarray) -> None:
-        """Reference state initialisation: each env starts on a sampled sub-clip's first frame, with noise."""
+    def reset_envs(self, ids: np.ndarray, sub: np.ndarray | None = None) -> None:
+        """Reference state initialisation: each env starts on a sub-clip's first frame (sampled, or
+        `sub` when given), with noise."""
         if len(ids) == 0:
             return
         c, r = self.cfg, self.cfg.randomization
         k = len(ids)
-        sub = self.sampler.sample(k)
+        sub = self.sampler.sample(k) if sub is None else np.asarray(sub)
         self.sub[ids] = sub
         self.clip[ids] = self.sampler.clip[sub]
         self.t0[ids] = self.sampler.start[sub]

@@ -1,0 +1,168 @@
+"""Networks: the convolutional motion encoder, the Motion Mixture-of-Experts actor, the critic.
+
+Input layout (teacher or student): [base (proprio + privileged or history), next frame g (59),
+future window (W × 59)]. The window is encoded by a 1-D convolution over time to a 128-d latent z_t;
+the actor and critic see [base, g_t, z_t]. The MoE actor: a gating network and n experts read the
+same input; the action mean is Σ p_i·a_i; actions are drawn from a Gaussian around it with a learned,
+state-independent standard deviation (one per joint). Exported policies output (mean, gating).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+FRAME = 59
+
+
+@dataclass
+class ModelConfig:
+    base_dim: int
+    next_frame: bool = True
+    window: int = 20  # frames in the future window (0: none)
+    latent: int = 128
+    experts: int = 4
+    moe: bool = True  # False: an MLP of matching parameter count
+    hidden: tuple[int, ...] = (256, 128)
+    gate_hidden: tuple[int, ...] = (64,)
+    critic_hidden: tuple[int, ...] = (256, 128)
+    num_actions: int = 23
+    init_std: float = 0.8
+
+    @property
+    def obs_dim(self) -> int:
+        return self.base_dim + FRAME * (int(self.next_frame) + self.window)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mlp(sizes: list[int], act=nn.ELU, last_act: bool = False) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or last_act:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class MotionEncoder(nn.Module):
+    """1-D convolution over the future window (time is the convolution axis) to a latent vector."""
+
+    def __init__(self, frames: int, latent: int):
+        super().__init__()
+        self.frames = frames
+        self.conv = nn.Sequential(
+            nn.Conv1d(FRAME, 64, kernel_size=3, padding=1), nn.ELU(),
+            nn.Conv1d(64, 64, kernel_size=3, stride=2, padding=1), nn.ELU(),
+            nn.Conv1d(64, 64, kernel_size=3, stride=2, padding=1), nn.ELU(),
+        )  # fmt: skip
+        with torch.no_grad():
+            n = self.conv(torch.zeros(1, FRAME, frames)).numel()
+        self.head = nn.Sequential(nn.Linear(n, latent), nn.ELU())
+
+    def forward(self, window: torch.Tensor) -> torch.Tensor:
+        x = window.reshape(window.shape[0], self.frames, FRAME).transpose(1, 2)
+        return self.head(self.conv(x).flatten(1))
+
+
+class Trunk(nn.Module):
+    """Splits the flat input and returns [base, g_t, z_t] (the features every head reads)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = MotionEncoder(cfg.window, cfg.latent) if cfg.window else None
+        self.out_dim = cfg.base_dim + FRAME * int(cfg.next_frame) + (cfg.latent if cfg.window else 0)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        c = self.cfg
+        split = c.base_dim + FRAME * int(c.next_frame)
+        head = obs[:, :split]
+        if self.encoder is None:
+            return head
+        return torch.cat([head, self.encoder(obs[:, split:])], dim=1)
+
+
+class MoEActor(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.trunk = Trunk(cfg)
+        d = self.trunk.out_dim
+        if cfg.moe:
+            self.gate = mlp([d, *cfg.gate_hidden, cfg.experts])
+            self.experts = nn.ModuleList(mlp([d, *cfg.hidden, cfg.num_actions]) for _ in range(cfg.experts))
+        else:
+            self.net = mlp([d, *matched_hidden(cfg, d), cfg.num_actions])
+        self.log_std = nn.Parameter(torch.full((cfg.num_actions,), float(torch.log(torch.tensor(cfg.init_std)))))
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action mean, gating weights); gating is all ones for the MLP variant (one 'expert')."""
+        x = self.trunk(obs)
+        if not self.cfg.moe:
+            return self.net(x), torch.ones(obs.shape[0], 1, dtype=obs.dtype)
+        p = torch.softmax(self.gate(x), dim=-1)
+        a = torch.stack([e(x) for e in self.experts], dim=1)  # (B, n, A)
+        return (p.unsqueeze(-1) * a).sum(dim=1), p
+
+
+def matched_hidden(cfg: ModelConfig, d: int) -> list[int]:
+    """Hidden sizes for the --no-moe MLP so that its parameter count matches the MoE's."""
+    moe_params = sum(p.numel() for p in mlp([d, *cfg.gate_hidden, cfg.experts]).parameters()) + cfg.experts * sum(
+        p.numel() for p in mlp([d, *cfg.hidden, cfg.num_actions]).parameters()
+    )
+    scale = 1.0
+    for _ in range(60):  # widen the MoE expert shape until the MLP has as many parameters
+        sizes = [max(8, int(h * scale)) for h in cfg.hidden]
+        n = sum(p.numel() for p in mlp([d, *sizes, cfg.num_actions]).parameters())
+        if n >= moe_params:
+            return sizes
+        scale *= 1.05
+    return sizes
+
+
+class Critic(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.trunk = Trunk(cfg)
+        self.net = mlp([self.trunk.out_dim, *cfg.critic_hidden, 1])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.trunk(obs)).squeeze(-1)
+
+
+class RunningNorm(nn.Module):
+    """Observation normalisation with running mean/variance (part of the exported policy)."""
+
+    def __init__(self, dim: int, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.tensor(1e-4))
+        self.clip = clip
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        b_mean, b_var, b = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta = b_mean - self.mean
+        total = self.count + b
+        self.mean += delta * b / total
+        self.var = (self.var * self.count + b_var * b + delta**2 * self.count * b / total) / total
+        self.count = total
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp((x - self.mean) / torch.sqrt(self.var + 1e-8), -self.clip, self.clip)
+
+
+class ExportedPolicy(nn.Module):
+    """What goes into ONNX: raw observation in, (action mean, gating weights) out."""
+
+    def __init__(self, norm: RunningNorm, actor: MoEActor):
+        super().__init__()
+        self.norm, self.actor = norm, actor
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor(self.norm(obs))

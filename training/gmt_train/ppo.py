@@ -1,0 +1,124 @@
+"""A compact PPO (rsl-rl's recipe): GAE, clipped surrogate, clipped value loss, entropy bonus,
+adaptive learning rate from the KL divergence, observation normalisation.
+
+Written here rather than taken from rsl-rl-lib because the actor is a Mixture-of-Experts with a
+convolutional encoder whose gating weights must be exported as a second output; rsl-rl 5's model
+classes have no place for either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch import nn
+
+from gmt_train.models import Critic, ModelConfig, MoEActor, RunningNorm
+
+
+@dataclass
+class PPOConfig:
+    steps_per_env: int = 24
+    epochs: int = 5
+    minibatches: int = 4
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    value_clip: float = 0.2
+    value_coef: float = 1.0
+    entropy_coef: float = 0.005
+    lr: float = 1e-3
+    desired_kl: float = 0.01
+    max_grad_norm: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class ActorCritic(nn.Module):
+    def __init__(self, actor_cfg: ModelConfig, critic_cfg: ModelConfig):
+        super().__init__()
+        self.actor_norm = RunningNorm(actor_cfg.obs_dim)
+        self.critic_norm = RunningNorm(critic_cfg.obs_dim)
+        self.actor = MoEActor(actor_cfg)
+        self.critic = Critic(critic_cfg)
+
+    def dist(self, obs: torch.Tensor):
+        mean, gate = self.actor(self.actor_norm(obs))
+        return torch.distributions.Normal(mean, self.actor.log_std.exp().expand_as(mean)), gate
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.critic_norm(obs))
+
+
+class PPO:
+    def __init__(self, model: ActorCritic, cfg: PPOConfig):
+        self.model, self.cfg = model, cfg
+        self.lr = cfg.lr
+        self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, critic_obs: torch.Tensor):
+        d, gate = self.model.dist(obs)
+        a = d.sample()
+        return a, d.log_prob(a).sum(-1), self.model.value(critic_obs), d.mean, d.stddev, gate
+
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.cfg
+        n = batch["obs"].shape[0]
+        mb = n // c.minibatches
+        stats = {"loss/surrogate": 0.0, "loss/value": 0.0, "loss/entropy": 0.0, "kl": 0.0}
+        count = 0
+        for _ in range(c.epochs):
+            perm = torch.randperm(n)
+            for i in range(c.minibatches):
+                idx = perm[i * mb : (i + 1) * mb]
+                d, _ = self.model.dist(batch["obs"][idx])
+                logp = d.log_prob(batch["actions"][idx]).sum(-1)
+                # KL between the rollout's Gaussians and the current ones, for the adaptive step size.
+                with torch.no_grad():
+                    old_mu, old_std = batch["mu"][idx], batch["std"][idx]
+                    kl = (torch.log(d.stddev / old_std) + (old_std**2 + (old_mu - d.mean) ** 2) / (2 * d.stddev**2) - 0.5).sum(-1).mean()
+                    if kl > 2 * c.desired_kl:
+                        self.lr = max(1e-5, self.lr / 1.5)
+                    elif kl < c.desired_kl / 2:
+                        self.lr = min(1e-2, self.lr * 1.5)
+                    for g in self.opt.param_groups:
+                        g["lr"] = self.lr
+                ratio = torch.exp(logp - batch["logp"][idx])
+                adv = batch["adv"][idx]
+                surrogate = -torch.min(ratio * adv, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * adv).mean()
+                v = self.model.value(batch["critic_obs"][idx])
+                v_old, ret = batch["values"][idx], batch["returns"][idx]
+                v_clipped = v_old + torch.clamp(v - v_old, -c.value_clip, c.value_clip)
+                value_loss = torch.max((v - ret) ** 2, (v_clipped - ret) ** 2).mean()
+                entropy = d.entropy().sum(-1).mean()
+                loss = surrogate + c.value_coef * value_loss - c.entropy_coef * entropy
+                self.opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.model.parameters(), c.max_grad_norm)
+                self.opt.step()
+                stats["loss/surrogate"] += surrogate.item()
+                stats["loss/value"] += value_loss.item()
+                stats["loss/entropy"] += entropy.item()
+                stats["kl"] += float(kl)
+                count += 1
+        out = {k: v / count for k, v in stats.items()}
+        out["lr"] = self.lr
+        return out
+
+
+def gae(rewards, values, dones, time_outs, last_value, gamma: float, lam: float):
+    """Advantages and returns over a (T, N) rollout. Time-outs bootstrap from the value (not terminal)."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(last_value)
+    rewards = rewards + gamma * values * time_outs  # the episode did not end: the future is the value
+    for t in reversed(range(T)):
+        next_v = last_value if t == T - 1 else values[t + 1]
+        not_done = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_v * not_done - values[t]
+        last = delta + gamma * lam * not_done * last
+        adv[t] = last
+    returns = adv + values
+    return adv, returns

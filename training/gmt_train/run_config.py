@@ -1,0 +1,84 @@
+"""Run configurations (`gmt-train teacher --config C`): nested dataclasses from TOML/JSON."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from gmt_train.env.adaptive_sampling import SamplingConfig
+from gmt_train.env.config import EnvConfig, ObsConfig, RandomizationConfig, RewardConfig
+from gmt_train.ppo import PPOConfig
+
+
+@dataclass
+class NetConfig:
+    experts: int = 4
+    moe: bool = True
+    hidden: tuple[int, ...] = (256, 128)
+    gate_hidden: tuple[int, ...] = (64,)
+    critic_hidden: tuple[int, ...] = (256, 128)
+    latent: int = 128
+
+
+@dataclass
+class RunConfig:
+    name: str = "teacher"
+    data: list[str] = field(default_factory=lambda: ["motions/manifest.toml"])
+    holdout: list[str] = field(default_factory=list)  # clip names kept out of training, evaluated apart
+    fps: float | None = None  # for CSV clips without one in their manifest
+    total_samples: int = 20_000_000
+    checkpoint_every: int = 25  # iterations
+    eval_every: int = 50
+    eval_seconds: float = 10.0
+    out_dir: str = "runs"
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    net: NetConfig = field(default_factory=NetConfig)
+    # student (DAgger)
+    student_samples: int = 10_000_000
+    student_lr: float = 5e-4
+    student_epochs: int = 3
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out_dir) / self.name
+
+
+_NESTED = {"env": EnvConfig, "ppo": PPOConfig, "net": NetConfig, "obs": ObsConfig, "rewards": RewardConfig,
+           "randomization": RandomizationConfig, "sampling": SamplingConfig}  # fmt: skip
+
+
+def _build(cls, d: dict, where: str):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; known: {sorted(fields)}")
+    kw = {}
+    for k, v in d.items():
+        if k in _NESTED and isinstance(v, dict):
+            kw[k] = _build(_NESTED[k], v, f"{where}.{k}")
+        elif isinstance(v, list) and k in ("hidden", "gate_hidden", "critic_hidden", "terrain_height", "gravity_range",
+                                           "friction_range", "base_mass_range", "base_com_range", "push_velocity",
+                                           "motor_strength_range", "action_delay_range"):  # fmt: skip
+            kw[k] = tuple(v)
+        else:
+            kw[k] = v
+    return cls(**kw)
+
+
+def load_run_config(path: str | None, overrides: dict | None = None) -> RunConfig:
+    d: dict = {}
+    if path:
+        p = Path(path)
+        text = p.read_text()
+        d = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    for k, v in (overrides or {}).items():
+        d[k] = v
+    return _build(RunConfig, d, path or "config")

@@ -1,0 +1,134 @@
+"""`gmt-train teacher`: PPO on the privileged teacher with the Motion MoE; checkpoints and resume."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gmt_train.data import load_training_motions
+from gmt_train.env.tracking_env import TrackingEnv
+from gmt_train.logging_utils import RunLog
+from gmt_train.models import FRAME, ModelConfig
+from gmt_train.ppo import PPO, ActorCritic, gae
+from gmt_train.run_config import RunConfig
+
+
+def device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def split_data(cfg: RunConfig):
+    motions = load_training_motions(cfg.data, fps=cfg.fps)
+    train = [m for m in motions if m.name not in cfg.holdout]
+    held = [m for m in motions if m.name in cfg.holdout]
+    if not train:
+        raise ValueError("every clip is held out: nothing to train on")
+    return train, held
+
+
+def model_config(cfg: RunConfig, group: str, obs_dim: int) -> ModelConfig:
+    o = cfg.env.obs
+    window = len(o.window_offsets())
+    base = obs_dim - FRAME * (int(o.next_frame) + window)
+    n = cfg.net
+    return ModelConfig(base_dim=base, next_frame=o.next_frame, window=window, latent=n.latent, experts=n.experts,
+                       moe=n.moe, hidden=n.hidden, gate_hidden=n.gate_hidden, critic_hidden=n.critic_hidden)  # fmt: skip
+
+
+def save(path: Path, **state) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)  # atomic: an interrupted save never leaves a broken checkpoint
+
+
+def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | None = None, quiet: bool = False) -> dict:
+    torch.manual_seed(cfg.seed)
+    run = cfg.run_dir
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2, default=str))
+    train, held = split_data(cfg)
+    env = TrackingEnv(train, cfg.env)
+    obs = env.get_observations()
+    dims = env.obs_sizes
+    mcfg = model_config(cfg, "teacher", dims["teacher"])
+    model = ActorCritic(mcfg, mcfg).to(device())
+    algo = PPO(model, cfg.ppo)
+    ckpt = run / "teacher_last.pt"
+    it, samples = 0, 0
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, map_location=device(), weights_only=False)
+        model.load_state_dict(state["model"])
+        algo.opt.load_state_dict(state["optimizer"])
+        algo.lr = state["lr"]
+        it, samples = state["iteration"], state["samples"]
+        env.sampler.c[:] = state["sampler_c"] if len(state["sampler_c"]) == env.sampler.num_subclips else env.sampler.c
+        if not quiet:
+            print(f"resumed {ckpt} at iteration {it}, {samples / 1e6:.2f}M samples", flush=True)
+    log = RunLog(run, cfg.total_samples, samples)
+    n, T = env.num_envs, cfg.ppo.steps_per_env
+    ep_ret = np.zeros(n)
+    ep_len = np.zeros(n)
+    finished_ret, finished_len = [], []
+    last_eval: dict = {}
+    while samples < cfg.total_samples and (max_iterations is None or it < max_iterations):
+        t_iter = time.time()
+        buf = {k: [] for k in ("obs", "critic_obs", "actions", "logp", "values", "mu", "std", "rewards", "dones", "time_outs")}
+        terms_sum: dict[str, float] = {}
+        for _ in range(T):
+            o, co = obs["teacher"], obs["critic"]
+            model.actor_norm.update(o)
+            model.critic_norm.update(co)
+            a, logp, v, mu, std, _ = algo.act(o, co)
+            obs, r, d, extras = env.step(a)
+            for k, val in (("obs", o), ("critic_obs", co), ("actions", a), ("logp", logp), ("values", v), ("mu", mu),
+                           ("std", std), ("rewards", r), ("dones", d.float()), ("time_outs", extras["time_outs"].float())):  # fmt: skip
+                buf[k].append(val)
+            for k2, v2 in extras["log"].items():
+                terms_sum[k2] = terms_sum.get(k2, 0.0) + v2 / T
+            ep_ret += r.numpy()
+            ep_len += 1
+            done = d.numpy()
+            finished_ret.extend(ep_ret[done].tolist())
+            finished_len.extend(ep_len[done].tolist())
+            ep_ret[done] = 0
+            ep_len[done] = 0
+        t_collect = time.time() - t_iter
+        with torch.no_grad():
+            last_v = model.value(obs["critic"])
+        stacked = {k: torch.stack(v) for k, v in buf.items()}
+        adv, ret = gae(stacked["rewards"], stacked["values"], stacked["dones"], stacked["time_outs"], last_v,
+                       cfg.ppo.gamma, cfg.ppo.lam)  # fmt: skip
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        flat = {k: v.reshape(T * n, *v.shape[2:]) for k, v in stacked.items()}
+        flat["adv"], flat["returns"] = adv.reshape(-1), ret.reshape(-1)
+        t_up = time.time()
+        stats = algo.update(flat)
+        t_update = time.time() - t_up
+        it += 1
+        samples += T * n
+        row = {**stats, **terms_sum, "time/collect_s": t_collect, "time/update_s": t_update,
+               "time/update_share": t_update / (time.time() - t_iter)}  # fmt: skip
+        if finished_ret:
+            row["episode/return"] = float(np.mean(finished_ret[-200:]))
+            row["episode/length"] = float(np.mean(finished_len[-200:]))
+        if held and cfg.eval_every and it % cfg.eval_every == 0:
+            from gmt_train.evaluate import evaluate
+
+            last_eval = evaluate(lambda x: model.actor(model.actor_norm(x))[0], held, cfg.env, "teacher", cfg.eval_seconds)
+            row.update({f"eval/{k}": v for k, v in last_eval["aggregate"].items()})
+        log.write(samples, row)
+        if not quiet:
+            log.progress(samples, f"it {it} | return {row.get('episode/return', float('nan')):.1f} | "
+                                  f"len {row.get('episode/length', float('nan')):.0f} | update {t_update:.2f}s")  # fmt: skip
+        if it % cfg.checkpoint_every == 0 or samples >= cfg.total_samples:
+            save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it,
+                 samples=samples, sampler_c=env.sampler.c.copy(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+    save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it, samples=samples,
+         sampler_c=env.sampler.c.copy(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+    log.close()
+    return {"iterations": it, "samples": samples, "last_eval": last_eval,
+            "return": float(np.mean(finished_ret[-200:])) if finished_ret else float("nan")}  # fmt: skip
