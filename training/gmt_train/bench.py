@@ -61,7 +61,9 @@ def run(motions, env_counts=(64, 256, 1024), workers=(1, 2), steps: int = 30, ba
             local = TrackingEnv(motions, EnvConfig(num_envs=n, threads=w))
             local.step(torch.zeros(n, 23))  # buffers touched once
             mem = (_rss_mb() - before) / n
-            env = local if backend == "threads" else ShardedEnv(motions, EnvConfig(num_envs=n), workers=w, backend="ray")
+            env = (
+                local if backend == "threads" else ShardedEnv(motions, EnvConfig(num_envs=n), workers=w, backend="ray")
+            )
             a = torch.zeros(n, 23)
             env.step(a)
             t = time.perf_counter()

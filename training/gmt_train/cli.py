@@ -25,7 +25,57 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--fps", type=float, default=None, help="frame rate of CSV clips")
     c.add_argument("--workers", type=int, default=1)
     c.set_defaults(func=lambda a: __import__("gmt_train.curate", fromlist=["main"]).main(a))
+    t = sub.add_parser("teacher", help="PPO teacher with privileged observations and the Motion MoE")
+    t.add_argument("--config", default=None, help="run config (TOML/JSON); see training/configs/")
+    t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
+    t.add_argument("--iterations", type=int, default=None, help="stop after this many iterations (this sitting)")
+    t.set_defaults(func=_teacher)
+    s = sub.add_parser("student", help="DAgger student distilled from a teacher checkpoint")
+    s.add_argument("--teacher", required=True, help="teacher checkpoint (runs/<name>/teacher_last.pt)")
+    s.add_argument("--config", default=None)
+    s.add_argument("--fresh", action="store_true")
+    s.add_argument("--iterations", type=int, default=None)
+    s.set_defaults(func=_student)
+    e = sub.add_parser("export", help="student checkpoint -> ONNX with gmt-play metadata (actions, gating)")
+    e.add_argument("checkpoint")
+    e.add_argument("out")
+    e.set_defaults(func=_export)
     return p
+
+
+def _teacher(args) -> int:
+    from gmt_train.run_config import load_run_config
+    from gmt_train.train import train_teacher
+
+    cfg = load_run_config(args.config)
+    print(
+        f"gmt-train teacher: run {cfg.run_dir}, {cfg.env.num_envs} envs, {cfg.total_samples / 1e6:.1f}M samples",
+        flush=True,
+    )
+    result = train_teacher(cfg, resume=not args.fresh, max_iterations=args.iterations)
+    print(f"done: {result['iterations']} iterations, {result['samples']} samples")
+    return 0
+
+
+def _student(args) -> int:
+    from pathlib import Path
+
+    from gmt_train.distill import train_student
+    from gmt_train.run_config import load_run_config
+
+    cfg = load_run_config(args.config)
+    result = train_student(cfg, Path(args.teacher), resume=not args.fresh, max_iterations=args.iterations)
+    print(
+        f"done: {result['iterations']} iterations, imitation loss {result['losses'][-1] if result['losses'] else float('nan'):.4f}"
+    )
+    return 0
+
+
+def _export(args) -> int:
+    from gmt_train.export import export_onnx
+
+    print(f"wrote {export_onnx(args.checkpoint, args.out)}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

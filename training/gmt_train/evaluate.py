@@ -55,5 +55,8 @@ def evaluate(policy_fn, motions, env_cfg: EnvConfig, group: str, seconds: float 
         clips.append({"clip": m.name, "success": float(steps[i] >= 0 and done >= horizon[i] - 1),
                       "completion": min(1.0, done / max(horizon[i], 1)),
                       **{k: float(np.mean(v[i])) if v[i] else float("nan") for k, v in errs.items()}})  # fmt: skip
-    agg = {k: float(np.nanmean([c[k] for c in clips])) for k in ("success", "completion", "E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel")}
+    agg = {
+        k: float(np.nanmean([c[k] for c in clips]))
+        for k in ("success", "completion", "E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel")
+    }
     return {"aggregate": agg, "clips": clips}

@@ -28,10 +28,15 @@ class RunLog:
         if self.tb is not None:
             for k, v in row.items():
                 self.tb.add_scalar(k, v, step)
-        if self._fields is None:
-            self._fields = ["samples", *sorted(row)]
+        new = sorted(set(row) - set(self._fields or []))
+        if self._fields is None or new:
+            # A key seen for the first time (e.g. the first finished episode): widen the header.
+            rows = list(csv.DictReader(open(self.csv_path))) if self._fields else []
+            self._fields = ["samples", *sorted(set(self._fields or []) - {"samples"} | set(row))]
             with open(self.csv_path, "w", newline="") as f:
-                csv.writer(f).writerow(self._fields)
+                w = csv.DictWriter(f, fieldnames=self._fields)
+                w.writeheader()
+                w.writerows(rows)
         with open(self.csv_path, "a", newline="") as f:
             csv.writer(f).writerow([step] + [row.get(k, "") for k in self._fields[1:]])
 

@@ -78,7 +78,15 @@ class PPO:
                 # KL between the rollout's Gaussians and the current ones, for the adaptive step size.
                 with torch.no_grad():
                     old_mu, old_std = batch["mu"][idx], batch["std"][idx]
-                    kl = (torch.log(d.stddev / old_std) + (old_std**2 + (old_mu - d.mean) ** 2) / (2 * d.stddev**2) - 0.5).sum(-1).mean()
+                    kl = (
+                        (
+                            torch.log(d.stddev / old_std)
+                            + (old_std**2 + (old_mu - d.mean) ** 2) / (2 * d.stddev**2)
+                            - 0.5
+                        )
+                        .sum(-1)
+                        .mean()
+                    )
                     if kl > 2 * c.desired_kl:
                         self.lr = max(1e-5, self.lr / 1.5)
                     elif kl < c.desired_kl / 2:

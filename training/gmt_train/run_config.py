@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+import tomllib
 
 from gmt_train.env.adaptive_sampling import SamplingConfig
 from gmt_train.env.config import EnvConfig, ObsConfig, RandomizationConfig, RewardConfig

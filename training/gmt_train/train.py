@@ -76,7 +76,10 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
     last_eval: dict = {}
     while samples < cfg.total_samples and (max_iterations is None or it < max_iterations):
         t_iter = time.time()
-        buf = {k: [] for k in ("obs", "critic_obs", "actions", "logp", "values", "mu", "std", "rewards", "dones", "time_outs")}
+        buf = {
+            k: []
+            for k in ("obs", "critic_obs", "actions", "logp", "values", "mu", "std", "rewards", "dones", "time_outs")
+        }
         terms_sum: dict[str, float] = {}
         for _ in range(T):
             o, co = obs["teacher"], obs["critic"]
@@ -118,7 +121,9 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         if held and cfg.eval_every and it % cfg.eval_every == 0:
             from gmt_train.evaluate import evaluate
 
-            last_eval = evaluate(lambda x: model.actor(model.actor_norm(x))[0], held, cfg.env, "teacher", cfg.eval_seconds)
+            last_eval = evaluate(
+                lambda x: model.actor(model.actor_norm(x))[0], held, cfg.env, "teacher", cfg.eval_seconds
+            )
             row.update({f"eval/{k}": v for k, v in last_eval["aggregate"].items()})
         log.write(samples, row)
         if not quiet:

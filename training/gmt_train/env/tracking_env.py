@@ -205,7 +205,9 @@ class TrackingEnv(_VecEnvBase):
         log["/episode/fall_rate"] = float(info.fell.mean())
         log["/episode/tracking_fail_rate"] = float(info.tracking_failed.mean())
         params = np.stack([self.pool.variants[k].params for k in self.env_model])
-        for i, name in enumerate(("base_mass_delta", "base_com_x", "base_com_y", "base_com_z", "friction", "gravity_z")):
+        for i, name in enumerate(
+            ("base_mass_delta", "base_com_x", "base_com_y", "base_com_z", "friction", "gravity_z")
+        ):
             log[f"/dr/{name}"] = float(params[:, i].mean())
         log["/dr/action_delay_steps"] = float(self.delay_steps.mean())
         if self.episode_length_buf[0] % 50 == 0:  # the distribution changes slowly; log it once a second

@@ -1,0 +1,100 @@
+"""Learning: a seeded smoke training whose return rises, DAgger loss falls, export parity, gating."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from gmt_train.models import ModelConfig, MoEActor, matched_hidden
+from gmt_train.run_config import load_run_config
+
+pytest.importorskip("tensordict", reason="training extras not installed: pip install -e '.[train]'")
+
+
+def tiny(tmp_path, **kw):
+    over = {"name": "tiny", "out_dir": str(tmp_path), "data": ["motions/manifest.toml"], "seed": 0,
+            "total_samples": 32 * 16 * 60, "checkpoint_every": 10, "eval_every": 0,
+            "env": {"num_envs": 32, "episode_s": 1.0, "randomization": {"terrain": False, "push": False, "model_pool": 4}},
+            "ppo": {"steps_per_env": 16, "epochs": 4, "minibatches": 2},
+            "net": {"hidden": [64, 64], "critic_hidden": [64, 64], "gate_hidden": [32], "experts": 3, "latent": 32},
+            "student_samples": 32 * 16 * 12}  # fmt: skip
+    over.update(kw)
+    return load_run_config(None, over)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    from gmt_train.train import train_teacher
+
+    tmp = tmp_path_factory.mktemp("run")
+    cfg = tiny(tmp)
+    result = train_teacher(cfg, resume=False, quiet=True)
+    return cfg, result
+
+
+def test_smoke_training_return_rises(trained):
+    import csv
+
+    cfg, result = trained
+    rows = list(csv.DictReader(open(cfg.run_dir / "progress.csv")))
+    assert len(rows) == 60
+    returns = [float(r["episode/return"]) for r in rows if r.get("episode/return")]
+    early, late = np.mean(returns[:5]), np.mean(returns[-5:])
+    # Seeded run (1 s episodes on the shipped clips): measured 66.5 -> 74.2 on the development machine.
+    assert late > early + 3.0, f"episode return {early:.1f} -> {late:.1f}"
+    assert (cfg.run_dir / "teacher_last.pt").exists()
+
+
+def test_resume_continues_from_the_checkpoint(trained, capsys):
+    from gmt_train.train import train_teacher
+
+    cfg, result = trained
+    from gmt_train.run_config import RunConfig, _build
+
+    longer = _build(RunConfig, {**cfg.to_dict(), "total_samples": cfg.total_samples + 32 * 16 * 2}, "test")
+    more = train_teacher(longer, resume=True, quiet=False)
+    assert more["iterations"] == result["iterations"] + 2
+    assert "resumed" in capsys.readouterr().out
+
+
+def test_student_loss_falls_and_export_parity(trained, tmp_path):
+    import onnxruntime as ort
+    from gmt_train.distill import train_student
+    from gmt_train.export import export_onnx, load_exportable
+
+    from gmt_play.policy.load import load_policy
+
+    cfg, _ = trained
+    out = train_student(cfg, cfg.run_dir / "teacher_last.pt", resume=False, quiet=True)
+    losses = out["losses"]
+    assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3]), losses
+    onnx_path = export_onnx(cfg.run_dir / "student_last.pt", tmp_path / "student.onnx")
+    policy, mcfg, _, kind = load_exportable(cfg.run_dir / "student_last.pt")
+    assert kind == "student"
+    x = torch.randn(16, mcfg.obs_dim) * 2
+    with torch.no_grad():
+        a_t, g_t = policy(x)
+    sess = ort.InferenceSession(str(onnx_path))
+    outs = [sess.run(None, {"obs": x[i : i + 1].numpy()}) for i in range(16)]
+    a_o = np.concatenate([o[0] for o in outs])
+    g_o = np.concatenate([o[1] for o in outs])
+    np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)
+    np.testing.assert_allclose(g_o, g_t.numpy(), atol=1e-5)
+    np.testing.assert_allclose(g_o.sum(axis=1), 1.0, atol=1e-6)
+    loaded = load_policy(onnx_path)  # runs in gmt-play with no flags
+    assert loaded.kind == "gmt-play" and loaded.spec.name == "gmt-play" and loaded.policy.gating_name == "gating"
+    with pytest.raises(ValueError, match="teacher"):
+        export_onnx(cfg.run_dir / "teacher_last.pt", tmp_path / "teacher.onnx")
+
+
+def test_gating_sums_to_one_and_no_moe_matches_parameter_count():
+    cfg = ModelConfig(base_dim=74 + 85, experts=4)
+    actor = MoEActor(cfg)
+    mean, gate = actor(torch.randn(8, cfg.obs_dim))
+    assert mean.shape == (8, 23) and gate.shape == (8, 4)
+    torch.testing.assert_close(gate.sum(1), torch.ones(8))
+    mlp = MoEActor(ModelConfig(base_dim=74 + 85, moe=False))
+    n_moe = sum(p.numel() for p in actor.parameters())
+    n_mlp = sum(p.numel() for p in mlp.parameters())
+    assert abs(n_mlp - n_moe) / n_moe < 0.1
+    assert len(matched_hidden(cfg, actor.trunk.out_dim)) == len(cfg.hidden)

@@ -1,0 +1,102 @@
+"""`gmt-train student`: DAgger distillation. The student acts in the environment; the teacher labels
+every visited state with its action mean; the student minimises the L2 distance to those labels."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gmt_train.env.tracking_env import TrackingEnv
+from gmt_train.logging_utils import RunLog
+from gmt_train.models import ModelConfig, MoEActor, RunningNorm
+from gmt_train.ppo import ActorCritic
+from gmt_train.run_config import RunConfig
+from gmt_train.train import device, model_config, save, split_data
+
+
+def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig]:
+    state = torch.load(path, map_location=device(), weights_only=False)
+    mcfg = ModelConfig(**{**state["model_config"], "hidden": tuple(state["model_config"]["hidden"]),
+                          "gate_hidden": tuple(state["model_config"]["gate_hidden"]),
+                          "critic_hidden": tuple(state["model_config"]["critic_hidden"])})  # fmt: skip
+    model = ActorCritic(mcfg, mcfg).to(device())
+    model.load_state_dict(state["model"])
+    model.eval()
+    return model, mcfg
+
+
+class Student(torch.nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.norm = RunningNorm(cfg.obs_dim)
+        self.actor = MoEActor(cfg)
+
+    def forward(self, obs: torch.Tensor):
+        return self.actor(self.norm(obs))
+
+
+def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_iterations: int | None = None,
+                  quiet: bool = False) -> dict:  # fmt: skip
+    torch.manual_seed(cfg.seed)
+    run = cfg.run_dir
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "student_config.json").write_text(json.dumps(cfg.to_dict(), indent=2, default=str))
+    teacher, _ = load_teacher(teacher_ckpt)
+    train, held = split_data(cfg)
+    env = TrackingEnv(train, cfg.env)
+    obs = env.get_observations()
+    scfg = model_config(cfg, "student", env.obs_sizes["student"])
+    student = Student(scfg).to(device())
+    opt = torch.optim.Adam(student.parameters(), lr=cfg.student_lr)
+    ckpt = run / "student_last.pt"
+    it, samples = 0, 0
+    if resume and ckpt.exists():
+        state = torch.load(ckpt, map_location=device(), weights_only=False)
+        student.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        it, samples = state["iteration"], state["samples"]
+    log = RunLog(run / "student", cfg.student_samples, samples)
+    T, n = cfg.ppo.steps_per_env, env.num_envs
+    losses: list[float] = []
+    while samples < cfg.student_samples and (max_iterations is None or it < max_iterations):
+        s_obs, labels = [], []
+        falls = 0.0
+        for _ in range(T):
+            with torch.no_grad():
+                label = teacher.actor(teacher.actor_norm(obs["teacher"]))[0]
+                student.norm.update(obs["student"])
+                act = student(obs["student"])[0]
+            s_obs.append(obs["student"])
+            labels.append(label)
+            obs, _, _, extras = env.step(act)  # the student drives: DAgger visits the student's states
+            falls += extras["log"]["/episode/fall_rate"] / T
+        x, y = torch.cat(s_obs), torch.cat(labels)
+        epoch_loss = 0.0
+        for _ in range(cfg.student_epochs):
+            perm = torch.randperm(x.shape[0])
+            for chunk in perm.split(max(1, x.shape[0] // 4)):
+                loss = ((student(x[chunk])[0] - y[chunk]) ** 2).mean()
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
+                opt.step()
+                epoch_loss += loss.item()
+        it += 1
+        samples += T * n
+        losses.append(epoch_loss / (cfg.student_epochs * 4))
+        log.write(samples, {"loss/imitation": losses[-1], "episode/fall_rate": falls})
+        if not quiet:
+            log.progress(samples, f"it {it} | imitation loss {losses[-1]:.4f} | falls/step {falls:.4f}")
+        if it % cfg.checkpoint_every == 0:
+            save(ckpt, model=student.state_dict(), optimizer=opt.state_dict(), iteration=it, samples=samples,
+                 model_config=scfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+    save(ckpt, model=student.state_dict(), optimizer=opt.state_dict(), iteration=it, samples=samples,
+         model_config=scfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+    log.close()
+    return {"iterations": it, "samples": samples, "losses": losses, "held_out": [m.name for m in held]}
+
+
+__all__ = ["train_student", "load_teacher", "Student", "np"]
