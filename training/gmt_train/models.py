@@ -25,9 +25,11 @@ class ModelConfig:
     latent: int = 128
     experts: int = 4
     moe: bool = True  # False: an MLP of matching parameter count
-    hidden: tuple[int, ...] = (256, 128)
-    gate_hidden: tuple[int, ...] = (64,)
+    hidden: tuple[int, ...] = (128, 64)
+    gate_hidden: tuple[int, ...] = (32,)
     critic_hidden: tuple[int, ...] = (256, 128)
+    conv_channels: int = 32
+    critic_window: bool = False  # the critic reads [base, g_t] only: it has the privileged state already
     num_actions: int = 23
     init_std: float = 0.8
 
@@ -51,13 +53,13 @@ def mlp(sizes: list[int], act=nn.ELU, last_act: bool = False) -> nn.Sequential:
 class MotionEncoder(nn.Module):
     """1-D convolution over the future window (time is the convolution axis) to a latent vector."""
 
-    def __init__(self, frames: int, latent: int):
+    def __init__(self, frames: int, latent: int, channels: int = 32):
         super().__init__()
         self.frames = frames
+        # Two strided convolutions: cheap enough for CPU training (~0.1 M multiply-adds a sample).
         self.conv = nn.Sequential(
-            nn.Conv1d(FRAME, 64, kernel_size=3, padding=1), nn.ELU(),
-            nn.Conv1d(64, 64, kernel_size=3, stride=2, padding=1), nn.ELU(),
-            nn.Conv1d(64, 64, kernel_size=3, stride=2, padding=1), nn.ELU(),
+            nn.Conv1d(FRAME, channels, kernel_size=3, stride=2, padding=1), nn.ELU(),
+            nn.Conv1d(channels, channels, kernel_size=3, stride=2, padding=1), nn.ELU(),
         )  # fmt: skip
         with torch.no_grad():
             n = self.conv(torch.zeros(1, FRAME, frames)).numel()
@@ -71,11 +73,11 @@ class MotionEncoder(nn.Module):
 class Trunk(nn.Module):
     """Splits the flat input and returns [base, g_t, z_t] (the features every head reads)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, use_window: bool = True):
         super().__init__()
         self.cfg = cfg
-        self.encoder = MotionEncoder(cfg.window, cfg.latent) if cfg.window else None
-        self.out_dim = cfg.base_dim + FRAME * int(cfg.next_frame) + (cfg.latent if cfg.window else 0)
+        self.encoder = MotionEncoder(cfg.window, cfg.latent, cfg.conv_channels) if cfg.window and use_window else None
+        self.out_dim = cfg.base_dim + FRAME * int(cfg.next_frame) + (cfg.latent if self.encoder else 0)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         c = self.cfg
@@ -127,7 +129,7 @@ def matched_hidden(cfg: ModelConfig, d: int) -> list[int]:
 class Critic(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
-        self.trunk = Trunk(cfg)
+        self.trunk = Trunk(cfg, use_window=cfg.critic_window)
         self.net = mlp([self.trunk.out_dim, *cfg.critic_hidden, 1])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:

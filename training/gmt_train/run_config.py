@@ -18,10 +18,11 @@ from gmt_train.ppo import PPOConfig
 class NetConfig:
     experts: int = 4
     moe: bool = True
-    hidden: tuple[int, ...] = (256, 128)
-    gate_hidden: tuple[int, ...] = (64,)
+    hidden: tuple[int, ...] = (128, 64)
+    gate_hidden: tuple[int, ...] = (32,)
     critic_hidden: tuple[int, ...] = (256, 128)
     latent: int = 128
+    conv_channels: int = 32
 
 
 @dataclass

@@ -18,7 +18,12 @@ from gmt_train.run_config import RunConfig
 
 
 def device() -> torch.device:
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if torch.cuda.is_available():
+        return torch.device("cuda")
+    # On a small CPU, one torch thread beats two (measured here: 14 vs 25 ms per layer call), and
+    # MuJoCo's rollout threads have the cores during collection anyway.
+    torch.set_num_threads(1)
+    return torch.device("cpu")
 
 
 def split_data(cfg: RunConfig):
@@ -36,7 +41,8 @@ def model_config(cfg: RunConfig, group: str, obs_dim: int) -> ModelConfig:
     base = obs_dim - FRAME * (int(o.next_frame) + window)
     n = cfg.net
     return ModelConfig(base_dim=base, next_frame=o.next_frame, window=window, latent=n.latent, experts=n.experts,
-                       moe=n.moe, hidden=n.hidden, gate_hidden=n.gate_hidden, critic_hidden=n.critic_hidden)  # fmt: skip
+                       moe=n.moe, hidden=n.hidden, gate_hidden=n.gate_hidden, critic_hidden=n.critic_hidden,
+                       conv_channels=n.conv_channels)  # fmt: skip
 
 
 def save(path: Path, **state) -> None:
