@@ -16,7 +16,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="gmt-play", description="General Motion Tracking for the Unitree G1")
     sub = parser.add_subparsers(dest="command", required=True)
-    for register in (robot_cli.register, motion_cli.register, view_cli.register, sim_cli.register, eval_cli.register, serve_cli.register):
+    for register in (
+        robot_cli.register,
+        motion_cli.register,
+        view_cli.register,
+        sim_cli.register,
+        eval_cli.register,
+        serve_cli.register,
+    ):
         register(sub)
     return parser
 

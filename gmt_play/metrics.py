@@ -13,6 +13,7 @@ key-body error exceeds 0.5 m; completion is the fraction of the clip tracked bef
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -24,9 +25,9 @@ METRIC_KEYS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
 
 def local_key_bodies(key_pos: np.ndarray, root_pos: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
     """(..., K, 3) key bodies relative to the root in the root's heading frame."""
-    heading = quat.yaw_quat(root_quat)[..., None, :]
+    heading = quat.yaw_quat(root_quat)[..., None, :]  # broadcasts over the bodies
     rel = key_pos - root_pos[..., None, :]
-    return quat.rotate_inv(np.broadcast_to(heading, rel.shape[:-1] + (4,)), rel)
+    return quat.rotate_inv(heading, rel)
 
 
 def heading_velocity(lin_vel: np.ndarray, root_quat: np.ndarray) -> np.ndarray:
@@ -81,12 +82,16 @@ class FailureRule:
 
 def tilt_angle(body_quat: np.ndarray) -> np.ndarray:
     """Angle between the body's z axis and world up."""
-    up = quat.rotate(body_quat, np.broadcast_to([0.0, 0.0, 1.0], body_quat.shape[:-1] + (3,)))
-    return np.arccos(np.clip(up[..., 2], -1.0, 1.0))
+    q = np.asarray(body_quat, dtype=np.float64)
+    x, y = q[..., 1], q[..., 2]
+    # The world z of the body's z axis: 1 - 2(x² + y²), the (2, 2) entry of its rotation matrix.
+    # Rotating (0, 0, 1) by q with quat.rotate rounds to exactly this, at a tenth of the cost.
+    up_z = 1.0 - 2.0 * (x * x + y * y)
+    return np.arccos(np.minimum(np.maximum(up_z, -1.0), 1.0))
 
 
 def failure_reason(pelvis_z: float, torso_quat: np.ndarray, key_err_m: float, rule: FailureRule) -> str | None:
-    if not np.isfinite(pelvis_z):
+    if not math.isfinite(pelvis_z):
         return "diverged"
     if pelvis_z < rule.min_pelvis_height:
         return f"fall: pelvis below {rule.min_pelvis_height:.2f} m"

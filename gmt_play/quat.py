@@ -1,12 +1,30 @@
-"""Vectorised quaternion helpers. Every quaternion here is w, x, y, z (MuJoCo's order)."""
+"""Vectorised quaternion helpers. Every quaternion here is w, x, y, z (MuJoCo's order).
+
+The control loop calls these on one quaternion or a few dozen, where numpy's per-call overhead,
+not arithmetic, is the cost. So they avoid the Python-level wrappers np.stack, np.clip,
+np.linalg.norm and np.cross, and gather components with index tables instead of one numpy call per
+component. Every product and sum is still the textbook formula's, in its order, so the results
+are bit for bit those of the plain implementations (tests/test_obs_fastpath.py checks this).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+# The cross product a x b = (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0) with one gather per
+# operand: row 0 of the gathered products holds the first terms, row 1 the second.
+_CROSS_A = np.array([[1, 2, 0], [2, 0, 1]])
+_CROSS_B = np.array([[2, 0, 1], [1, 2, 0]])
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=-1, keepdims=True) for real arrays (the same computation, without its checks)."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+
 
 def normalize(q: np.ndarray) -> np.ndarray:
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.asarray(q)
+    return q / _norm(q)
 
 
 def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
@@ -21,49 +39,63 @@ def conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
+# Products of two quaternions' components, p[..., 4 i + j] = a_i b_j (w, x, y, z = 0, 1, 2, 3), and
+# sums of them, term by term in the order of the textbook formulas below, so that every rounding
+# is the same; multiplying by a sign of +-1 is exact, and so is x + (-y) == x - y.
+#   w = a0 b0 - a1 b1 - a2 b2 - a3 b3        x = a0 b1 + a1 b0 + a2 b3 - a3 b2
+#   y = a0 b2 - a1 b3 + a2 b0 + a3 b1        z = a0 b3 + a1 b2 - a2 b1 + a3 b0
+_MUL_FIRST = np.array([0, 1, 2, 3])
+_MUL_REST = np.array([[5, 4, 7, 6], [10, 11, 8, 9], [15, 14, 13, 12]])
+_MUL_SIGN = np.array([[-1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-1.0, -1.0, 1.0, 1.0]])
+# Rotation matrix entries, row by row, as c + 2 (p[A] + sign p[B]) with c = 1 - 2(...) on the diagonal:
+#   1 - 2(yy + zz)   2(xy - wz)       2(xz + wy)
+#   2(xy + wz)       1 - 2(xx + zz)   2(yz - wx)
+#   2(xz - wy)       2(yz + wx)       1 - 2(xx + yy)
+_MAT_A = np.array([10, 6, 7, 6, 5, 11, 7, 11, 5])
+_MAT_B = np.array([15, 3, 2, 3, 15, 1, 2, 1, 10])
+_MAT_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_MAT_DIAG = np.array([0, 4, 8])
+
+
+def _products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 16): every a_i b_j, in one numpy call instead of sixteen."""
+    p = a[..., :, None] * b[..., None, :]
+    return p.reshape(p.shape[:-2] + (16,))
+
+
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    p = _products(np.asarray(a), np.asarray(b))
+    rest = p.take(_MUL_REST, axis=-1) * _MUL_SIGN.astype(p.dtype, copy=False)  # (..., 3, 4)
+    return p.take(_MUL_FIRST, axis=-1) + rest[..., 0, :] + rest[..., 1, :] + rest[..., 2, :]
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    # np.cross spends most of its time on axis bookkeeping for the small arrays of the control loop.
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    p = a.take(_CROSS_A, axis=-1) * b.take(_CROSS_B, axis=-1)  # (..., 2, 3)
+    return p[..., 0, :] - p[..., 1, :]
 
 
-def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
-    w = q[..., :1]
-    u = q[..., 1:]
+def _rotate(w: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v rotated by the unit quaternion with scalar part w (..., 1) and vector part u (..., 3)."""
     t = 2.0 * _cross(u, v)
     return v + w * t + _cross(u, t)
 
 
+def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    q, v = np.asarray(q), np.asarray(v)
+    return _rotate(q[..., :1], q[..., 1:], v)
+
+
 def rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return rotate(conj(q), v)
+    q, v = np.asarray(q), np.asarray(v)
+    return _rotate(q[..., :1], -q[..., 1:], v)  # the conjugate, as conj(q) computes it
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = (q[..., 0], q[..., 1], q[..., 2], q[..., 3])
-    m = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
+    q = np.asarray(q)
+    p = _products(q, q)
+    m = 2 * (p.take(_MAT_A, axis=-1) + p.take(_MAT_B, axis=-1) * _MAT_SIGN.astype(p.dtype, copy=False))
+    m[..., _MAT_DIAG] = 1 - m[..., _MAT_DIAG]
     return m.reshape(q.shape[:-1] + (3, 3))
 
 
@@ -86,14 +118,27 @@ def from_euler_xyz(roll, pitch, yaw) -> np.ndarray:
 
 def to_euler_xyz(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(roll, pitch, yaw) with q = qz(yaw)·qy(pitch)·qx(roll)."""
+    roll, pitch = _roll_pitch(np.asarray(q))
+    return roll, pitch, yaw(q)
+
+
+def _roll_pitch(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     w, x, y, z = (q[..., 0], q[..., 1], q[..., 2], q[..., 3])
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    pitch = np.arcsin(np.minimum(np.maximum(2 * (w * y - z * x), -1.0), 1.0))  # np.clip, without its wrapper
+    return roll, pitch
+
+
+def roll_pitch(q: np.ndarray) -> np.ndarray:
+    """(..., 2): roll and pitch of `to_euler_xyz`, side by side (the yaw is not computed)."""
+    roll, pitch = _roll_pitch(np.asarray(q))
+    out = np.empty(np.shape(roll) + (2,), dtype=np.result_type(roll))
+    out[..., 0], out[..., 1] = roll, pitch
+    return out
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q)
     w, x, y, z = (q[..., 0], q[..., 1], q[..., 2], q[..., 3])
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
@@ -101,8 +146,9 @@ def yaw(q: np.ndarray) -> np.ndarray:
 def yaw_quat(q: np.ndarray) -> np.ndarray:
     """The heading (yaw-only) part of q."""
     half = yaw(q) / 2
-    zeros = np.zeros_like(half)
-    return np.stack([np.cos(half), zeros, zeros, np.sin(half)], axis=-1)
+    out = np.zeros(np.shape(half) + (4,), dtype=np.result_type(half))
+    out[..., 0], out[..., 3] = np.cos(half), np.sin(half)
+    return out
 
 
 def from_axis_angle(axis_angle: np.ndarray) -> np.ndarray:
@@ -131,17 +177,24 @@ def slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     if t.ndim == a.ndim:
         t = t[..., 0]
     dot = np.einsum("...i,...i->...", a, b)
-    sign = np.where(dot < 0, -1.0, 1.0).astype(a.dtype)
+    flip = dot < 0  # b in the other hemisphere: interpolate towards -b, the same rotation
     dot = np.minimum(np.abs(dot), 1.0)
     theta = np.arccos(dot)
     sin_theta = np.sin(theta)
-    near = sin_theta < 1e-6
-    inv = 1.0 / np.where(near, 1.0, sin_theta)
-    wa = np.where(near, 1 - t, np.sin((1 - t) * theta) * inv)
-    wb = np.where(near, t, np.sin(t * theta) * inv) * sign
+    near = sin_theta < 1e-6  # (nearly) the same rotation: linear weights
+    s = 1 - t
+    if near.any():
+        inv = 1.0 / np.where(near, 1.0, sin_theta)
+        wa = np.where(near, s, np.sin(s * theta) * inv)
+        wb = np.where(near, t, np.sin(t * theta) * inv)
+    else:  # the usual case: the same weights without the selections
+        inv = 1.0 / sin_theta
+        wa = np.sin(s * theta) * inv
+        wb = np.sin(t * theta) * inv
+    wb = np.where(flip, -wb, wb)
     out = a * wa[..., None]
     out += b * wb[..., None]
-    out /= np.linalg.norm(out, axis=-1, keepdims=True)
+    out /= _norm(out)
     return out
 
 

@@ -88,7 +88,9 @@ def test_key_bodies_local_frame_is_heading_aligned(robot23):
     assert np.all(head[:, 2] > 0.3) and np.all(np.abs(head[:, :2]) < 0.15)
     # rotating the whole clip about z changes world positions but not the local ones
     turned = m.copy(
-        root_quat_wxyz=quat.mul(np.broadcast_to(quat.from_euler_xyz(0, 0, 1.0), m.root_quat_wxyz.shape), m.root_quat_wxyz),
+        root_quat_wxyz=quat.mul(
+            np.broadcast_to(quat.from_euler_xyz(0, 0, 1.0), m.root_quat_wxyz.shape), m.root_quat_wxyz
+        ),
         root_pos=quat.rotate(np.broadcast_to(quat.from_euler_xyz(0, 0, 1.0), (m.num_frames, 4)), m.root_pos),
     )
     s2 = MotionLib([turned], robot23, dtype=np.float64).query(np.zeros(5, dtype=int), np.linspace(0, 2.5, 5))

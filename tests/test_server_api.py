@@ -278,3 +278,37 @@ def test_a_crashed_session_process_leaves_the_server_and_other_sessions_running(
     assert client.get("/api/health").status_code == 200
     msgs = stream(client, b, 5)
     assert msgs[-1]["seq"] > msgs[0]["seq"]
+
+
+def test_a_closed_stream_is_noticed_while_nothing_flows(client):
+    sid = new_session(client)
+    client.post(f"/api/sessions/{sid}/control", json={"action": "pause"})
+    session = client.app.state.manager.sessions[sid]
+    with client.websocket_connect(f"/api/sessions/{sid}/stream"):
+        deadline = time.time() + 5
+        while time.time() < deadline and session.stream_clients == 0:
+            time.sleep(0.05)
+        assert session.stream_clients == 1
+    deadline = time.time() + 5
+    while time.time() < deadline and session.stream_clients > 0:
+        time.sleep(0.05)
+    assert session.stream_clients == 0  # the reaper may now close the session when it goes idle
+
+
+def test_seek_after_a_loop_and_play_after_a_fall(tmp_path, policies_dir):
+    with make_client(tmp_path, policies_dir) as c:
+        sid = new_session(c)
+        deadline = time.time() + 20
+        while time.time() < deadline and c.get(f"/api/sessions/{sid}").json()["status"] == "running":
+            time.sleep(0.2)
+        st = c.get(f"/api/sessions/{sid}").json()
+        assert st["status"] == "failed" and st["playing"] is False  # the zero-action policy falls
+        st = c.post(f"/api/sessions/{sid}/control", json={"action": "play"}).json()
+        assert st["status"] == "running" and st["motion_time"] < 0.1  # restarted upright on the clip
+        c.post(f"/api/sessions/{sid}/control", json={"action": "policy", "policy_id": None})
+        st = c.get(f"/api/sessions/{sid}").json()
+        assert st["mode"] == "kinematic" and st["errors"] is None and st["gating"] is None
+        c.post(f"/api/sessions/{sid}/control", json={"action": "speed", "value": 2.0})
+        time.sleep(st["duration"] / 2 + 1.0)  # at 2x the first pass is over: the clip has looped
+        st = c.post(f"/api/sessions/{sid}/control", json={"action": "seek", "time": 1.0}).json()
+        assert st["clip_time"] == pytest.approx(1.0, abs=1e-6) and st["motion_time"] > st["duration"]

@@ -60,9 +60,9 @@ class MotionState:
 
     def key_body_pos_local(self) -> np.ndarray:
         """Key bodies relative to the root, rotated into the root's heading (yaw-only) frame."""
-        heading = quat.yaw_quat(self.root_quat_wxyz)[..., None, :]
+        heading = quat.yaw_quat(self.root_quat_wxyz)[..., None, :]  # broadcasts over the bodies
         rel = self.key_body_pos - self.root_pos[..., None, :]
-        return quat.rotate_inv(np.broadcast_to(heading, rel.shape[:-1] + (4,)), rel)
+        return quat.rotate_inv(heading, rel)
 
 
 class MotionLib:
@@ -133,7 +133,7 @@ class MotionLib:
         if times.ndim == 2 and clip_ids.ndim == 1:
             clip_ids = clip_ids[:, None]
         dur = self.durations[clip_ids]
-        times = np.mod(times, dur) if loop else np.clip(times, 0.0, dur)
+        times = np.mod(times, dur) if loop else np.minimum(np.maximum(times, 0.0), dur)  # np.clip, minus its wrapper
         phase = times * self.fps[clip_ids]
         f0 = np.floor(phase).astype(np.int64)
         last = self.num_frames[clip_ids] - 1
@@ -157,7 +157,9 @@ class MotionLib:
         n = i0.size
         if reuse:
             if self._work is None or self._work[0].shape[0] != n:
-                self._work = tuple(np.empty((n, arr.shape[1]), self.dtype) for arr in (self._blend, self._blend, self._vel))
+                self._work = tuple(
+                    np.empty((n, arr.shape[1]), self.dtype) for arr in (self._blend, self._blend, self._vel)
+                )
             x, x1, v = self._work
         else:
             x, x1, v = (np.empty((n, arr.shape[1]), self.dtype) for arr in (self._blend, self._blend, self._vel))

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Protocol
 
 import numpy as np
 
 from gmt_play.motion.library import MotionState
+
+_STATE_FIELDS = [f.name for f in fields(MotionState)]
 
 
 class Reference(Protocol):
@@ -56,6 +58,25 @@ class ObsContext:
             times = self.time + self.control_dt * np.asarray(offsets, dtype=np.float64)
             self._ref_cache[offsets] = self.reference.state(times)
         return self._ref_cache[offsets]
+
+    def prefetch(self, offset_tuples: list[tuple[int, ...]]) -> None:
+        """Fill the `ref_state` cache for several offset tuples with a single reference query.
+
+        A reference is sampled time by time, so one query over all the offsets gives each tuple
+        exactly the states of its own query; a query costs mostly per call, not per time.
+        """
+        wanted = [o for o in dict.fromkeys(offset_tuples) if o and o not in self._ref_cache]
+        if self.reference is None or len(wanted) < 2:
+            return  # nothing to share: ref_state queries on demand
+        union = sorted(set().union(*wanted))
+        state = self.reference.state(self.time + self.control_dt * np.asarray(union, dtype=np.float64))
+        row = {o: i for i, o in enumerate(union)}
+        for offsets in wanted:
+            rows = [row[o] for o in offsets]
+            first = rows[0]
+            # Consecutive rows (the usual sorted offsets) as a slice: views, no copies.
+            pick = slice(first, first + len(rows)) if rows == list(range(first, first + len(rows))) else rows
+            self._ref_cache[offsets] = MotionState(**{f: getattr(state, f)[pick] for f in _STATE_FIELDS})
 
     def ref_body_pose(self, body: str, offsets: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         key = ("body", body, offsets)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -90,14 +91,67 @@ class Segment:
     size: int
 
 
+# A compiled spec is a list of writers: each evaluates one term and writes it into its place.
+Writer = Callable[[ObsContext], None]
+_FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray) -> Writer:
+    """Evaluate `ts` (at `offsets` for a reference term) and write it into `dst`, a view of the output.
+
+    The spec defines a value as float64: the term's output, its `components`, times `scale`, then
+    stored as float32. This does exactly that arithmetic, skipping only what cannot change a bit:
+    upcasting float32 before a multiplication (numpy upcasts float32 * float64 itself) and a scale of 1.
+    """
+    fn = TERMS[ts.term].fn
+    params = dict(ts.params)
+    comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
+    scale = None if np.ndim(ts.scale) == 0 and float(ts.scale) == 1.0 else np.asarray(ts.scale, dtype=np.float64)
+    shape = dst.shape
+
+    def write(ctx: ObsContext) -> None:
+        v = fn(ctx, **params) if offsets is None else fn(ctx, offsets=offsets, **params)
+        if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
+            v = np.asarray(v, dtype=np.float64)
+        if comps is not None:
+            v = v.take(comps, axis=-1)
+        if scale is not None:
+            v = v * scale
+        dst[...] = v.reshape(shape)
+
+    return write
+
+
+def _copy_writer(src: np.ndarray, dst: np.ndarray) -> Writer:
+    def write(ctx: ObsContext) -> None:
+        dst[...] = src
+
+    return write
+
+
+def _term_key(ts: TermSpec) -> str | None:
+    """Robot terms with equal keys (term, params, components, scale) share one evaluation per step."""
+    try:
+        return json.dumps(asdict(ts), sort_keys=True)
+    except TypeError:  # e.g. a numpy array among the params: never shared
+        return None
+
+
 class ObsBuilder:
-    """Compiles a spec for a robot (joint / action counts) and builds vectors step after step."""
+    """Compiles a spec for a robot (joint / action counts) and builds vectors step after step.
+
+    Compiling turns the spec into writers that put each term straight into its slice of one output
+    buffer (reference groups through a strided (frames x record) view), so a step allocates only
+    the terms' own results and the returned copy. Terms are pure functions of the context: a robot
+    term that appears twice with the same settings (GMT's proprioception and its history record) is
+    evaluated once and copied. History buffers live inside the output buffer and shift in place on
+    `commit()`.
+    """
 
     def __init__(self, spec: ObsSpec, num_joints: int, num_actions: int):
         self.spec = spec
         self.nj, self.na = num_joints, num_actions
         self.segments: list[Segment] = []
-        self._history: list[tuple[HistoryGroup, int, np.ndarray]] = []  # group, record size, buffer
         pos = 0
         for item in spec.items:
             if isinstance(item, TermSpec):
@@ -118,60 +172,77 @@ class ObsBuilder:
                 if item.length < 1:
                     raise SpecError(f"history group {item.name!r}: length must be >= 1, got {item.length}")
                 n = per * item.length
-                self._history.append((item, per, np.zeros((item.length, per), dtype=np.float32)))
                 self.segments.append(Segment(f"{item.name}[{item.length} x {per}]", pos, n))
             pos += n
         self.size = pos
-        self._pending: list[np.ndarray] = []
         self._out = np.zeros(self.size, dtype=np.float32)
+        # (history buffer: a (length, record) view of the output, this step's record)
+        self._history: list[tuple[np.ndarray, np.ndarray]] = []
+        self._writers: list[Writer] = []
+        self._written: dict[str, np.ndarray] = {}  # robot-term key -> where this step's value is written
+        # The offset tuples `build` asks the reference for (see ObsContext.prefetch).
+        self.reference_offsets: list[tuple[int, ...]] = []
+        for item, seg in zip(spec.items, self.segments):
+            block = self._out[seg.start : seg.start + seg.size]
+            if isinstance(item, TermSpec):
+                ref = TERMS[item.term].kind == "reference"
+                self._add(item, (0,) if ref else None, block.reshape(1, -1) if ref else block)
+            elif isinstance(item, ReferenceGroup):
+                offsets = tuple(int(o) for o in item.offsets)
+                cols = self._columns(item.terms)
+                frames = block.reshape(len(offsets), cols[-1][1] if cols else 0)  # frame by frame
+                for ts, (a, b) in zip(item.terms, cols):
+                    self._add(ts, offsets, frames[:, a:b])
+            else:
+                cols = self._columns(item.terms)
+                record = np.zeros(cols[-1][1] if cols else 0, dtype=np.float32)
+                for ts, (a, b) in zip(item.terms, cols):
+                    self._add(ts, None, record[a:b])
+                self._history.append((block.reshape(item.length, record.size), record))
+        self._pending = False
+
+    def _columns(self, terms: list[TermSpec]) -> list[tuple[int, int]]:
+        """Where each term of a group sits within one record."""
+        cols, a = [], 0
+        for ts in terms:
+            b = a + _term_size(ts, self.nj, self.na)
+            cols.append((a, b))
+            a = b
+        return cols
+
+    def _add(self, ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray) -> None:
+        if offsets is not None and offsets not in self.reference_offsets:
+            self.reference_offsets.append(offsets)
+        key = _term_key(ts) if offsets is None else None
+        if key is not None and key in self._written:
+            self._writers.append(_copy_writer(self._written[key], dst))
+            return
+        if key is not None:
+            self._written[key] = dst
+        self._writers.append(_term_writer(ts, offsets, dst))
 
     def layout(self) -> str:
         return ", ".join(f"{s.name}({s.size})" for s in self.segments) + f" = {self.size}"
 
     def reset(self) -> None:
-        for _, _, buf in self._history:
+        for buf, _ in self._history:
             buf[:] = 0.0
-        self._pending = []
-
-    @staticmethod
-    def _eval(ts: TermSpec, ctx: ObsContext, offsets=None) -> np.ndarray:
-        t = TERMS[ts.term]
-        v = t.fn(ctx, **ts.params) if offsets is None else t.fn(ctx, offsets=offsets, **ts.params)
-        v = np.asarray(v, dtype=np.float64)
-        if ts.components is not None:
-            v = v[..., ts.components]
-        return v * np.asarray(ts.scale, dtype=np.float64)
+        self._pending = False
 
     def build(self, ctx: ObsContext) -> np.ndarray:
         """The observation for this step. Call `commit()` after the policy has run."""
-        out = self._out
-        pos = 0
-        hist_i = 0
-        self._pending = []
-        for item, seg in zip(self.spec.items, self.segments):
-            if isinstance(item, TermSpec):
-                kind = TERMS[item.term].kind
-                v = self._eval(item, ctx, (0,) if kind == "reference" else None).ravel()
-            elif isinstance(item, ReferenceGroup):
-                offs = tuple(int(o) for o in item.offsets)
-                v = np.concatenate(
-                    [self._eval(t, ctx, offs).reshape(len(offs), -1) for t in item.terms], axis=1
-                ).ravel()
-            else:
-                group, per, buf = self._history[hist_i]
-                hist_i += 1
-                self._pending.append(np.concatenate([self._eval(t, ctx).ravel() for t in group.terms]))
-                v = buf.ravel()
-            out[pos : pos + seg.size] = v
-            pos += seg.size
-        return out.copy()
+        for write in self._writers:
+            write(ctx)
+        self._pending = True
+        return self._out.copy()
 
     def commit(self) -> None:
         """Append this step's history records (after the policy call)."""
-        for (_, _, buf), rec in zip(self._history, self._pending):
-            buf[:-1] = buf[1:]
-            buf[-1] = rec
-        self._pending = []
+        if self._pending:
+            for buf, record in self._history:
+                buf[:-1] = buf[1:]  # numpy copies overlapping ranges safely
+                buf[-1] = record
+        self._pending = False
 
 
 def spec_from_dict(d: dict, source: str = "spec") -> ObsSpec:

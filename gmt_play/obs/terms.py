@@ -57,8 +57,7 @@ def base_lin_vel(ctx: ObsContext, **_) -> np.ndarray:
 
 @term("robot", 2, "roll and pitch of the IMU orientation, rad")
 def base_roll_pitch(ctx: ObsContext, **_) -> np.ndarray:
-    roll, pitch, _ = quat.to_euler_xyz(ctx.imu_quat)
-    return np.array([roll, pitch])
+    return quat.roll_pitch(ctx.imu_quat)
 
 
 @term("robot", 4, "IMU orientation quaternion w,x,y,z")
@@ -108,7 +107,7 @@ def root_lin_vel_heading(ctx: ObsContext, **_) -> np.ndarray:
 @term("robot", 27, "robot key bodies relative to the root, heading frame (9 x 3), m (privileged)")
 def key_body_pos_local(ctx: ObsContext, **_) -> np.ndarray:
     rel = ctx.key_body_pos - ctx.root_pos
-    return quat.rotate_inv(np.broadcast_to(quat.yaw_quat(ctx.root_quat), rel.shape[:-1] + (4,)), rel).ravel()
+    return quat.rotate_inv(quat.yaw_quat(ctx.root_quat), rel).ravel()  # the heading broadcasts over the bodies
 
 
 # --- reference motion --------------------------------------------------------------------------
@@ -121,8 +120,7 @@ def ref_root_height(ctx: ObsContext, offsets=(0,), **_) -> np.ndarray:
 
 @term("reference", 2, "reference root roll and pitch, rad")
 def ref_root_roll_pitch(ctx: ObsContext, offsets=(0,), **_) -> np.ndarray:
-    roll, pitch, _ = quat.to_euler_xyz(ctx.ref_state(offsets).root_quat_wxyz)
-    return np.stack([roll, pitch], axis=-1)
+    return quat.roll_pitch(ctx.ref_state(offsets).root_quat_wxyz)
 
 
 @term("reference", 3, "reference root linear velocity in the reference root frame (full rotation), m/s")
@@ -163,14 +161,14 @@ def ref_key_body_pos_local(ctx: ObsContext, offsets=(0,), **_) -> np.ndarray:
 def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", **_) -> np.ndarray:
     ref_pos, _ = ctx.ref_body_pose(body, offsets)
     pos, q = ctx.body_pose[body]
-    return quat.rotate_inv(np.broadcast_to(q, (len(offsets), 4)), ref_pos - pos)
+    return quat.rotate_inv(q, ref_pos - pos)  # q broadcasts over the offsets
 
 
 @term("reference", 6, "first two columns of R_robotᵀ·R_ref of `body` (default torso_link), row by row")
 def motion_anchor_ori_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", **_) -> np.ndarray:
     _, ref_q = ctx.ref_body_pose(body, offsets)
     _, q = ctx.body_pose[body]
-    rel = quat.mul(np.broadcast_to(quat.conj(q), ref_q.shape), ref_q)
+    rel = quat.mul(quat.conj(q), ref_q)  # conj(q) broadcasts over the offsets
     return quat.to_matrix(rel)[..., :, :2].reshape(len(offsets), 6)
 
 

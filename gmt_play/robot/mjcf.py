@@ -94,9 +94,7 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
             for i, (fname, _) in enumerate(files):
                 ET.SubElement(asset, "mesh", name=f"{body}_mesh{i}", file=str(mesh_dir / fname))
     default = ET.SubElement(root, "default")
-    ET.SubElement(
-        default, "joint", damping=f"{preset.passive_damping:g}", frictionloss=f"{preset.frictionloss:g}"
-    )
+    ET.SubElement(default, "joint", damping=f"{preset.passive_damping:g}", frictionloss=f"{preset.frictionloss:g}")
     self_collision = preset.self_collision if opts.self_collision is None else opts.self_collision
     contype, conaff = _ROBOT_BITS[self_collision]
     world = ET.SubElement(root, "worldbody")
@@ -136,7 +134,9 @@ def build_mjcf(opts: ModelOptions | None = None) -> str:
         bodies[hand] = ET.SubElement(parent, "body", name=hand, pos=_f(offset))
         _add_geoms(bodies[hand], hand, mesh_dir, contype, conaff, preset.foot_friction)
     for name, body, offset in g1.KEY_BODIES:
-        ET.SubElement(bodies[body], "site", name=f"key_{name}", pos=_f(offset), size="0.02", rgba="1 0.4 0 0.8", group="4")
+        ET.SubElement(
+            bodies[body], "site", name=f"key_{name}", pos=_f(offset), size="0.02", rgba="1 0.4 0 0.8", group="4"
+        )
 
     if self_collision:
         contact = ET.SubElement(root, "contact")

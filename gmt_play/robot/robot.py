@@ -82,9 +82,7 @@ def load_robot(
 
 def wrap_model(model: mujoco.MjModel, variant: str, source: str = "model") -> Robot:
     joints = VARIANTS[variant]
-    hinge = {
-        model.joint(i).name for i in range(model.njnt) if model.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE
-    }
+    hinge = {model.joint(i).name for i in range(model.njnt) if model.jnt_type[i] == mujoco.mjtJoint.mjJNT_HINGE}
     missing = [j for j in joints if j not in hinge]
     extra = sorted(hinge - set(joints))
     problems = []

@@ -212,8 +212,19 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         await ws.accept()
         s.stream_clients += 1
         last = s.seq
+        closed = asyncio.Event()
+
+        async def watch() -> None:
+            # The stream only sends; this notices a closed tab even while no messages flow.
+            try:
+                while (await ws.receive())["type"] != "websocket.disconnect":
+                    pass
+            finally:
+                closed.set()
+
+        watcher = asyncio.create_task(watch())
         try:
-            while True:
+            while not closed.is_set():
                 pending = [(q, m) for q, m in list(s.messages) if q > last]
                 if len(pending) > 50:  # far behind: skip ahead rather than replay a backlog
                     pending = pending[-1:]
@@ -221,10 +232,11 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
                     await ws.send_text(m)
                     last = q
                 if not pending:
-                    await asyncio.sleep(0.004)
+                    await asyncio.sleep(0.005)
         except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
+            watcher.cancel()
             s.stream_clients -= 1
             s.last_seen = time.time()
 

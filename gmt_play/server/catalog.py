@@ -141,7 +141,8 @@ class Catalog:
         self._cache[entry.id] = m
         return entry
 
-    def _add_policy(self, path: Path, source: str, owner: str | None, config: str | None = None) -> PolicyEntry:
+    def _add_policy(self, path: Path, source: str, owner: str | None, config: str | None = None,
+                    name: str | None = None) -> PolicyEntry:  # fmt: skip
         from gmt_play.policy.load import load_policy
 
         sidecar = next((str(path.with_suffix(e)) for e in CONFIG_EXTS if path.with_suffix(e).exists()), None)
@@ -151,7 +152,7 @@ class Catalog:
         desc = card.read_text().strip().splitlines()[0].lstrip("# ") if card.exists() else ""
         has_gating = bool(getattr(loaded.policy, "gating_name", None)) or bool(loaded.config.gating_output)
         entry = PolicyEntry(
-            id=_id("p", f"{owner}:{path.resolve()}"), name=path.stem, path=str(path), kind=loaded.kind,
+            id=_id("p", f"{owner}:{path.resolve()}"), name=name or path.stem, path=str(path), kind=loaded.kind,
             spec=loaded.spec.name, robot_variant=loaded.config.robot_variant, has_gating=has_gating,
             source=source, description=desc, config=config, owner=owner,
         )  # fmt: skip
@@ -282,7 +283,7 @@ class Catalog:
                     self._store(owner, config_name or "config.toml", config_data, CONFIG_EXTS, limit, sub="policies")
                 )
             with self._lock:
-                return self._add_policy(path, "uploaded", owner=owner, config=config)
+                return self._add_policy(path, "uploaded", owner=owner, config=config, name=_slug(Path(filename).stem))
         except (ValueError, OSError, KeyError) as err:
             path.unlink(missing_ok=True)
             if config:

@@ -67,6 +67,15 @@ class LiveReference:
         local = t - s.start
         return local % d if self.loop and d > 0 else min(max(local, 0.0), d)
 
+    def time_at_clip_time(self, clip_t: float, around: float) -> float:
+        """The session time showing clip time `clip_t` in the pass of the current clip that contains
+        `around` (so scrubbing works after a looping clip has wrapped)."""
+        s = self.segment
+        d = float(self.lib.durations[s.clip])
+        clip_t = float(np.clip(clip_t, 0.0, d))
+        passes = np.floor(max(around - s.start, 0.0) / d) if self.loop and d > 0 else 0.0
+        return s.start + passes * d + clip_t
+
     def state(self, times: np.ndarray) -> MotionState:
         with self._lock:
             times = np.asarray(times, dtype=np.float64)

@@ -22,7 +22,7 @@ class SessionScene:
         # Always on loopback: browsers reach it directly only when the playground itself is local;
         # otherwise through the FastAPI proxy under /viser/<session>/. A taken port moves to the next.
         self.server = viser.ViserServer(host="127.0.0.1", port=port, label=label, verbose=False)
-        self.server.gui.configure_theme(control_layout="collapsible", show_logo=False)
+        self.server.gui.configure_theme(control_layout="collapsible", control_width="small", show_logo=False)
         self.scene = ViserMujocoScene(self.server, robot.model, num_envs=1)
         self.data = mujoco.MjData(robot.model)
         self.ghost_data = mujoco.MjData(robot.model)

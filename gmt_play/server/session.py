@@ -104,6 +104,7 @@ class PlaygroundSession:
         self.reference = LiveReference([motion], robot)
         self.sim = None if loaded is None else Simulator(loaded, self.reference, robot, SimOptions())
         self.motion_entry = entry
+        self.latest = {}  # no stale errors or gating from a previous policy
         self.motion_time = 0.0
         self.step_count = 0
         self.reason = None
@@ -133,8 +134,9 @@ class PlaygroundSession:
         a, args = cmd.action, cmd.args
         if a == "play":
             self.playing = True
-            if self.status != "running":
-                self._reset(self.motion_time if self.mode == "kinematic" else 0.0)
+            if self.status != "running":  # after a fall or the end: start over on the clip
+                self.reference.restart()
+                self._reset(0.0)
         elif a == "pause":
             self.playing = False
         elif a == "step":
@@ -143,9 +145,10 @@ class PlaygroundSession:
         elif a == "reset":
             self.reference.restart()
             self._reset(0.0)
+            self.playing = True
         elif a == "seek":  # scrub while paused: move the reference (ghost) only
             self.playing = False
-            self.motion_time = float(np.clip(args["time"], 0.0, self.reference.duration))
+            self.motion_time = self.reference.time_at_clip_time(float(args["time"]), self.motion_time)
             self._draw()
         elif a == "start_here":
             self._reset(self.motion_time)
@@ -192,6 +195,7 @@ class PlaygroundSession:
     # -- simulation ----------------------------------------------------------------------------------
 
     def _reset(self, start_time: float) -> None:
+        self._rtf_reset = True
         self.motion_time = float(start_time)
         self.status, self.reason = "running", None
         if self.sim is not None:
@@ -342,12 +346,16 @@ class PlaygroundSession:
             now = time.perf_counter()
             if not self.playing:
                 next_t = now
+                window.clear()  # the real-time factor measures playing time only
                 self.scene.redraw_if_needed()  # a view opened while paused gets the current pose
                 self._stop.wait(0.01)
                 continue
             if now < next_t:
                 self._stop.wait(min(next_t - now, 0.01))
                 continue
+            if getattr(self, "_rtf_reset", False):
+                window.clear()
+                self._rtf_reset = False
             self._advance()
             self._sim_clock += self.control_dt
             window.append((time.perf_counter(), self._sim_clock))

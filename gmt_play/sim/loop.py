@@ -116,6 +116,9 @@ class Simulator:
         self._anchor_bodies = sorted(
             {t.params.get("body", "torso_link") for t in _all_terms(loaded.spec) if t.term.startswith("motion_anchor")}
         )
+        self._anchor_ids = [(b, self.model.body(b).id) for b in self._anchor_bodies]
+        self._foot_ids = [int(b) for b in self._feet]
+        self._foot_vel = np.zeros((len(self._foot_ids), 6))  # scratch for mj_objectVelocity
         self._rng = np.random.default_rng(self.options.seed)
         self.reset()
 
@@ -189,16 +192,13 @@ class Simulator:
     def context(self) -> ObsContext:
         d = self.data
         q_imu, gyro, vel = self.imu.read(d)
-        poses = {
-            b: (d.xpos[self.model.body(b).id].copy(), d.xquat[self.model.body(b).id].copy())
-            for b in self._anchor_bodies
-        }
-        return ObsContext(
+        poses = {b: (d.xpos[i].copy(), d.xquat[i].copy()) for b, i in self._anchor_ids}
+        ctx = ObsContext(
             step=self.step_count,
             control_dt=self.control_dt,
             motion_time=self.motion_time,
-            joint_pos=d.qpos[self.qadr].copy(),
-            joint_vel=d.qvel[self.vadr].copy(),
+            joint_pos=d.qpos[self.qadr],  # indexing with an index array copies
+            joint_vel=d.qvel[self.vadr],
             default_pos=self.default,
             imu_quat=q_imu,
             imu_gyro=gyro,
@@ -211,6 +211,9 @@ class Simulator:
             key_body_pos=self.robot.key_body_positions(d),
             reference=self.reference,
         )
+        # One reference query for the observation's offsets and the step record's present (0,).
+        ctx.prefetch([*self.builder.reference_offsets, (0,)])
+        return ctx
 
     def step(self, override_target=None) -> StepRecord | None:
         """Advance one policy step; returns the record, or None when the episode has ended."""
@@ -223,29 +226,27 @@ class Simulator:
         action = np.asarray(out.actions, dtype=np.float32)
         self.last_action = action
         clip = self.cfg.action_clip
-        a = np.clip(action, -clip, clip) if clip else action
+        a = _clip(action, -clip, clip) if clip else action
         target = self.default + self.scale * a
         if override_target is not None:
             target = override_target(target)
         if self.cfg.clip_target_to_range:
-            target = np.clip(target, self.jrange[:, 0], self.jrange[:, 1])
+            target = _clip(target, self.jrange[:, 0], self.jrange[:, 1])
         ref = ctx.ref_state((0,))
         if self.position_mode and self._delay == 0:
             # Fast path: MuJoCo evaluates the PD law itself at every physics step.
             d.ctrl[self.actuator_ids] = target
             mujoco.mj_step(m, d, nstep=self.cfg.decimation)
-            torque = d.actuator_force[self.actuator_ids].copy()
+            torque = d.actuator_force[self.actuator_ids]  # a copy (index array)
         else:
             torque = self._physics_steps(target)
         self.step_count += 1
         self._maybe_push()
 
-        foot_vel = np.zeros((2, 6))
-        for i, b in enumerate(self._feet):
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, int(b), foot_vel[i], 0)
+        foot_vel = self._foot_vel
+        for i, b in enumerate(self._foot_ids):
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, foot_vel[i], 0)
         foot_z = d.xpos[self._feet, 2]
-        root_ang_world = quat.rotate(d.qpos[3:7], d.qvel[3:6])
-        ref_ang = quat.rotate_inv(quat.yaw_quat(ref.root_quat_wxyz[0]), ref.root_ang_vel[0])
         rec = StepRecord(
             time=(self.step_count - 1) * self.control_dt,
             motion_time=ctx.time,
@@ -256,17 +257,19 @@ class Simulator:
             obs=obs,
             action=action,
             gating=None if out.gating is None else np.asarray(out.gating),
-            ref_dof_pos=np.asarray(ref.joint_pos[0], dtype=np.float64),
-            ref_root_pos=np.asarray(ref.root_pos[0], dtype=np.float64),
-            ref_root_quat=np.asarray(ref.root_quat_wxyz[0], dtype=np.float64),
-            ref_lin_vel=np.asarray(ref.root_lin_vel[0], dtype=np.float64),
-            ref_yaw_rate=float(ref_ang[2]),
-            ref_key_body=np.asarray(ref.key_body_pos[0], dtype=np.float64),
+            # Copies: a view would keep the whole (prefetched, many-offset) reference query alive.
+            ref_dof_pos=np.array(ref.joint_pos[0], dtype=np.float64),
+            ref_root_pos=np.array(ref.root_pos[0], dtype=np.float64),
+            ref_root_quat=np.array(ref.root_quat_wxyz[0], dtype=np.float64),
+            ref_lin_vel=np.array(ref.root_lin_vel[0], dtype=np.float64),
+            # z of the reference angular velocity in its heading frame: a yaw-only rotation leaves z as it is
+            ref_yaw_rate=float(ref.root_ang_vel[0][2]),
+            ref_key_body=np.array(ref.key_body_pos[0], dtype=np.float64),
             key_body=ctx.key_body_pos,
             root_lin_vel=ctx.root_lin_vel,
-            yaw_rate=float(root_ang_world[2]),
+            yaw_rate=_world_yaw_rate(d.qpos[3:7], d.qvel[3:6]),
             torque=torque,
-            foot_speed=np.linalg.norm(foot_vel[:, 3:5], axis=1),
+            foot_speed=_row_norms(foot_vel[:, 3:5]),
             foot_contact=foot_z < 0.06,  # ankle-roll origin sits ~4 cm above the sole
         )
         self.last_record = rec
@@ -283,9 +286,9 @@ class Simulator:
                 d.ctrl[self.actuator_ids] = applied
             else:
                 tau = self.kp * (applied - d.qpos[self.qadr]) - self.kd * d.qvel[self.vadr]
-                d.ctrl[self.actuator_ids] = np.clip(tau * self.options.motor_strength, -self.tau_max, self.tau_max)
+                d.ctrl[self.actuator_ids] = _clip(tau * self.options.motor_strength, -self.tau_max, self.tau_max)
             mujoco.mj_step(m, d)
-        return d.actuator_force[self.actuator_ids].copy()
+        return d.actuator_force[self.actuator_ids]  # a copy (index array)
 
     def _maybe_push(self) -> None:
         o, d = self.options, self.data
@@ -305,15 +308,15 @@ class Simulator:
     def check(self, rec: StepRecord) -> str | None:
         """Why the episode must end after this step, or None."""
         d, o = self.data, self.options
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return "diverged: NaN or inf in the state"
         if int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number) > self._bad_qacc:
             return "diverged: MuJoCo reported a bad acceleration and reset"
         if np.abs(d.qvel).max() > o.max_qvel:
             return f"diverged: velocity above {o.max_qvel:g}"
-        if not np.all(np.isfinite(rec.action)):
+        if not np.isfinite(rec.action).all():
             return "diverged: policy output is NaN or inf"
-        key_err = float(np.linalg.norm(rec.key_body - rec.ref_key_body, axis=-1).mean())
+        key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
         torso_quat = d.xquat[self._torso]
         rule = o.failure if o.check_tracking else type(o.failure)(max_key_body_error=np.inf)
         return failure_reason(float(d.qpos[2]), torso_quat, key_err, rule)
@@ -333,6 +336,29 @@ class Simulator:
                 ep.reason, ep.failed = reason, True
                 break
         return ep
+
+
+# Small helpers for the per-step bookkeeping, where numpy's Python-level wrappers (np.clip,
+# np.linalg.norm, quat.rotate on one vector) cost more than the arithmetic. Each computes exactly
+# what the wrapper would, bit for bit.
+
+
+def _clip(x: np.ndarray, low, high) -> np.ndarray:
+    """np.clip(x, low, high)."""
+    return np.minimum(np.maximum(x, low), high)
+
+
+def _row_norms(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=-1) for real arrays."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
+
+
+def _world_yaw_rate(q: np.ndarray, body_rate: np.ndarray) -> float:
+    """z of quat.rotate(q, body_rate): the free joint's body-frame angular velocity in the world, on floats."""
+    w, x, y, z = q.tolist()
+    v0, v1, v2 = body_rate.tolist()
+    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)  # t = 2 u x v
+    return v2 + w * t2 + (x * t1 - y * t0)  # v + w t + u x t
 
 
 def _all_terms(spec):

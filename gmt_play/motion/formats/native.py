@@ -74,7 +74,9 @@ def read_native(path: str | Path, npz) -> Motion:
     if "joint_names" in npz:
         names = tuple(str(n) for n in npz["joint_names"])
         if names != JOINT_SETS[joint_set]:
-            raise MotionFormatError(path, "joint_names", f"expected the {joint_set} order {list(JOINT_SETS[joint_set])}")
+            raise MotionFormatError(
+                path, "joint_names", f"expected the {joint_set} order {list(JOINT_SETS[joint_set])}"
+            )
     body_pos = np.asarray(npz["body_pos"], dtype=np.float64) if "body_pos" in npz else None
     body_names = tuple(str(n) for n in npz["body_names"]) if "body_names" in npz else None
     meta = json.loads(str(npz["meta_json"])) if "meta_json" in npz else {}
