@@ -68,7 +68,13 @@ def main() -> None:
 
         rng = np.random.default_rng(0)
         motions = [
-            Motion(60.0, rng.normal(size=(1800, 3)), np.tile([1.0, 0, 0, 0], (1800, 1)), rng.normal(size=(1800, 29)), "g1_29dof")
+            Motion(
+                60.0,
+                rng.normal(size=(1800, 3)),
+                np.tile([1.0, 0, 0, 0], (1800, 1)),
+                rng.normal(size=(1800, 29)),
+                "g1_29dof",
+            )
             for _ in range(50)
         ]
         results["csv_load_s"] = float("nan")
@@ -129,12 +135,16 @@ def main() -> None:
         return
     print(f"MotionLib benchmark (1 core), {lib.num_clips} clips, {lib._blend.shape[0]} frames")
     if files:
-        print(f"  load {results['csv_clips']} g1-moves CSV clips ({results['csv_frames']} frames): {results['csv_load_s']:.2f} s")
+        print(
+            f"  load {results['csv_clips']} g1-moves CSV clips ({results['csv_frames']} frames): {results['csv_load_s']:.2f} s"
+        )
     print(f"  build MotionLib (velocities + key-body FK): {results['motionlib_build_s']:.2f} s")
     print(f"  query {n} envs x {h} future frames: {q_med:.2f} ms median ({q_min:.2f} min); goal <= {GOAL_MS} ms")
     print(f"    with reused output buffers (training loop): {r_med:.2f} ms")
     print(f"    memory floor (same gathers, no blending): {f_med:.2f} ms -> query is {q_med / f_med:.2f}x the floor")
-    print(f"    per-env python loop (same states):        {l_full:.1f} ms -> vectorised is {l_full / q_med:.0f}x faster")
+    print(
+        f"    per-env python loop (same states):        {l_full:.1f} ms -> vectorised is {l_full / q_med:.0f}x faster"
+    )
     print(f"  query {n} envs x 1 frame: {s_med:.3f} ms")
 
 

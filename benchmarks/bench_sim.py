@@ -52,7 +52,9 @@ def _standing(robot):
 
     n = 601
     d = get_preset("gmt").array("default_pos")
-    return Motion(50.0, np.tile([0, 0, 0.79], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)), np.tile(d, (n, 1)), name="stand")
+    return Motion(
+        50.0, np.tile([0, 0, 0.79], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)), np.tile(d, (n, 1)), name="stand"
+    )
 
 
 def bench_policy(path: Path, steps: int) -> dict:
@@ -145,13 +147,21 @@ def main() -> None:
         return
     for r in results:
         print(f"{r['policy']} (physics {r['physics_dt'] * 1e3:g} ms x {r['decimation']}):")
-        print(f"  raw MuJoCo stepping:   {r['raw_physics_ms_per_control_step']:.3f} ms / control step ({r['raw_physics_real_time_factor']:.1f}x real time)")
+        print(
+            f"  raw MuJoCo stepping:   {r['raw_physics_ms_per_control_step']:.3f} ms / control step ({r['raw_physics_real_time_factor']:.1f}x real time)"
+        )
         print(f"  policy inference:      p50 {r['inference_p50_ms']:.3f} ms, p99 {r['inference_p99_ms']:.3f} ms")
-        print(f"  full loop:             {r['loop_ms_per_control_step']:.3f} ms / control step ({r['real_time_factor']:.1f}x real time)")
-        print(f"  loop overhead over raw physics + inference: {r['loop_overhead_vs_raw_plus_inference']:+.0%} (goal <= +20%)")
+        print(
+            f"  full loop:             {r['loop_ms_per_control_step']:.3f} ms / control step ({r['real_time_factor']:.1f}x real time)"
+        )
+        print(
+            f"  loop overhead over raw physics + inference: {r['loop_overhead_vs_raw_plus_inference']:+.0%} (goal <= +20%)"
+        )
     if ev:
-        print(f"eval throughput ({ev['eval_clip_seconds']:g} s clips): 1 worker {ev['clips_per_min_1_workers']:.1f} clips/min, "
-              f"2 workers {ev['clips_per_min_2_workers']:.1f} clips/min")
+        print(
+            f"eval throughput ({ev['eval_clip_seconds']:g} s clips): 1 worker {ev['clips_per_min_1_workers']:.1f} clips/min, "
+            f"2 workers {ev['clips_per_min_2_workers']:.1f} clips/min"
+        )
 
 
 if __name__ == "__main__":
