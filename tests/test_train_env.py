@@ -212,3 +212,19 @@ def test_ray_runner_matches_the_in_process_runner(motions):
     for a, b in zip(results["local"], results["ray"]):
         np.testing.assert_array_equal(a, b)
     assert MotionState is not None
+
+
+def test_recut_keeps_levels_and_running_episodes_valid(motions):
+    from gmt_play.motion import concatenate
+
+    long = concatenate([motions[1]] * 3, name="long_walk")  # > 10 s: it is cut into pieces
+    env = TrackingEnv([long, motions[0]], replace(quiet(8, episode_s=0.2), sampling=adaptive.SamplingConfig(recut_every=8)))
+    env.sampler.c[:] = 4.0
+    before = env.sampler.cuts
+    hold = torch.zeros(8, 23)
+    for _ in range(40):  # resets happen, re-cuts follow every 8 of them
+        env.step(hold)
+    assert env.sampler.cuts > before
+    assert np.all(env.sub < env.sampler.num_subclips)
+    assert np.all(env.sampler.clip[env.sub] == env.clip)
+    assert env.sampler.c.max() <= 4.0 + 1e-9  # inherited, not restarted at 10

@@ -77,12 +77,19 @@ class AdaptiveSampler:
                 clips.append(i)
                 starts.append(s)
                 ends.append(e)
-        self.clip = np.array(clips, dtype=np.int64)
-        self.start = np.array(starts)
-        self.end = np.array(ends)
-        n = len(self.clip)
-        self.c = np.full(n, C_START)  # levels restart with each cut: the pieces are new
-        self.e_max = np.full(n, 1.0)
+        new_clip = np.array(clips, dtype=np.int64)
+        n = len(new_clip)
+        c, e_max = np.full(n, C_START), np.full(n, 1.0)
+        if hasattr(self, "c"):
+            # A clip's new pieces inherit the mean level of its old ones: re-cutting must not undo
+            # what the curriculum learned.
+            for i in np.unique(new_clip):
+                old = self.clip == i
+                c[new_clip == i] = self.c[old].mean()
+                e_max[new_clip == i] = self.e_max[old].mean()
+        self.clip, self.start, self.end = new_clip, np.array(starts), np.array(ends)
+        self.c, self.e_max = c, e_max
+        self.cuts = getattr(self, "cuts", 0) + 1
 
     @property
     def num_subclips(self) -> int:
@@ -114,6 +121,14 @@ class AdaptiveSampler:
         np.multiply.at(self.c, done, C_DECAY)
         np.maximum(self.c, C_MIN, out=self.c)
         self.e_max[sub] = max_key_error
+
+    def locate(self, clip: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """The sub-clip of `clip` that contains motion time `t` (for episodes running across a re-cut)."""
+        clip, t = np.asarray(clip), np.asarray(t)
+        inside = (self.clip[None, :] == clip[:, None]) & (self.start[None, :] <= t[:, None] + 1e-9)
+        # the last piece of the clip that starts before t
+        score = np.where(inside, self.start[None, :], -np.inf)
+        return np.argmax(score, axis=1)
 
     def stats(self) -> dict:
         p = self.probabilities()

@@ -126,7 +126,11 @@ class TrackingEnv(_VecEnvBase):
             return
         c, r = self.cfg, self.cfg.randomization
         k = len(ids)
+        cuts = self.sampler.cuts
         sub = self.sampler.sample(k) if sub is None else np.asarray(sub)
+        if self.sampler.cuts != cuts:  # re-cut: running episodes move to the new piece they are in
+            others = np.setdiff1d(np.arange(self.num_envs), ids)
+            self.sub[others] = self.sampler.locate(self.clip[others], self.motion_time[others])
         self.sub[ids] = sub
         self.clip[ids] = self.sampler.clip[sub]
         self.t0[ids] = self.sampler.start[sub]
