@@ -42,7 +42,9 @@ def _cpu_seconds(pid: int) -> float:
                 fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
             except OSError:
                 continue
-            stats[int(d.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"))
+            # utime + stime + the CPU of children already reaped (session workers that have exited)
+            ticks = int(fields[11]) + int(fields[12]) + int(fields[13]) + int(fields[14])
+            stats[int(d.name)] = (int(fields[1]), ticks / os.sysconf("SC_CLK_TCK"))
     tree, frontier = {pid}, [pid]
     while frontier:
         parent = frontier.pop()
