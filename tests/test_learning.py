@@ -84,8 +84,8 @@ def test_student_loss_falls_and_export_parity(trained, tmp_path):
     np.testing.assert_allclose(g_o.sum(axis=1), 1.0, atol=1e-6)
     loaded = load_policy(onnx_path)  # runs in gmt-play with no flags
     assert loaded.kind == "gmt-play" and loaded.spec.name == "gmt-play" and loaded.policy.gating_name == "gating"
-    with pytest.raises(ValueError, match="teacher"):
-        export_onnx(cfg.run_dir / "teacher_last.pt", tmp_path / "teacher.onnx")
+    teacher = load_policy(export_onnx(cfg.run_dir / "teacher_last.pt", tmp_path / "teacher.onnx"))
+    assert teacher.spec.name == "gmt-play-teacher"
 
 
 def test_gating_sums_to_one_and_no_moe_matches_parameter_count():

@@ -182,6 +182,26 @@ def test_student_observation_matches_the_runtime_spec(motions):
         env.step(torch.from_numpy(rng.normal(scale=0.3, size=(3, 23)).astype(np.float32)))
 
 
+def test_teacher_observation_matches_the_runtime_teacher_spec(motions):
+    """At nominal dynamics the runtime can build the teacher's input too (sim-to-sim evaluation)."""
+    from gmt_play.obs.builtin import gmt_play_teacher_spec
+    from gmt_play.sim.reference import LibReference
+
+    env = TrackingEnv(motions, quiet(2))
+    builder = ObsBuilder(gmt_play_teacher_spec(), 23, 23)
+    assert builder.size == env.obs_sizes["teacher"]
+    i = 0
+    ctx = ObsContext(
+        step=0, control_dt=env.cfg.control_dt, joint_pos=env.qpos[i, env.qadr].copy(), joint_vel=env.qvel[i, env.vadr].copy(),
+        default_pos=get_preset("gmt").array("default_pos"), imu_quat=env.sensor("imu_quat")[i].copy(),
+        imu_gyro=env.sensor("imu_ang_vel")[i].copy(), imu_lin_vel=env.sensor("imu_lin_vel")[i].copy(),
+        last_action=env.last_action[i].copy(), root_pos=env.qpos[i, :3].copy(), root_quat=env.qpos[i, 3:7].copy(),
+        root_lin_vel=env.qvel[i, :3].copy(), key_body_pos=env.key_bodies()[i].copy(),
+        reference=LibReference(env.lib, int(env.clip[i]), loop=False), motion_time=float(env.motion_time[i]),
+    )  # fmt: skip
+    np.testing.assert_allclose(env.get_observations()["teacher"][i].numpy(), builder.build(ctx), atol=2e-5)
+
+
 def test_teacher_observation_layout(motions):
     env = TrackingEnv(motions, quiet(2))
     # proprio 74 + privileged (3 + 1 + 27 + 2 + 6 + 46) + next frame and window 21 x 59
@@ -218,7 +238,9 @@ def test_recut_keeps_levels_and_running_episodes_valid(motions):
     from gmt_play.motion import concatenate
 
     long = concatenate([motions[1]] * 3, name="long_walk")  # > 10 s: it is cut into pieces
-    env = TrackingEnv([long, motions[0]], replace(quiet(8, episode_s=0.2), sampling=adaptive.SamplingConfig(recut_every=8)))
+    env = TrackingEnv(
+        [long, motions[0]], replace(quiet(8, episode_s=0.2), sampling=adaptive.SamplingConfig(recut_every=8))
+    )
     env.sampler.c[:] = 4.0
     before = env.sampler.cuts
     hold = torch.zeros(8, 23)

@@ -84,6 +84,21 @@ def gmt_play_spec(next_frame: bool = True, window_offsets: list[int] | None = No
                    f"next frame {59 if next_frame else 0}, window {len(window)}x59 = {size}.")  # fmt: skip
 
 
+def gmt_play_teacher_spec(next_frame: bool = True, window_offsets: list[int] | None = None,
+                          name: str = "gmt-play-teacher") -> ObsSpec:  # fmt: skip
+    """The teacher's layout: proprio, the privileged state (at nominal dynamics when run in
+    sim-to-sim), then the same motion targets as the student."""
+    window = GMT_PLAY_WINDOW if window_offsets is None else list(window_offsets)
+    privileged = [TermSpec("root_lin_vel_heading"), TermSpec("root_height"), TermSpec("key_body_pos_local"),
+                  TermSpec("feet_contact"), TermSpec("dynamics_params"), TermSpec("motor_strength")]  # fmt: skip
+    items = [*gmt_proprio(), *privileged]
+    if next_frame:
+        items.append(ReferenceGroup(offsets=[1], terms=motion_target_terms(), name="next_frame"))
+    if window:
+        items.append(ReferenceGroup(offsets=window, terms=motion_target_terms(), name="future_window"))
+    return ObsSpec(name=name, items=items, description="gmt-play teacher: proprio 74, privileged 85, targets.")
+
+
 # Default: 2 s future window, every 5th control step (20 frames).
 GMT_PLAY_WINDOW = list(range(1, 101, 5))
 GMT_PLAY = gmt_play_spec()

@@ -113,6 +113,23 @@ def key_body_pos_local(ctx: ObsContext, **_) -> np.ndarray:
 # --- reference motion --------------------------------------------------------------------------
 
 
+@term("robot", 2, "feet in contact, 1 or 0 (left, right): ankle-roll origin below `height` (0.06 m) (privileged)")
+def feet_contact(ctx: ObsContext, height: float = 0.06, **_) -> np.ndarray:
+    z = ctx.key_body_pos[[2, 3], 2]  # key bodies 2 and 3 are the ankle-roll links (the feet)
+    return (z < height).astype(np.float64)
+
+
+@term("robot", 6, "dynamics the teacher saw: base mass delta, base COM offset (3), friction, gravity-z offset; "
+      "param `values` (default: nominal) (privileged)")  # fmt: skip
+def dynamics_params(ctx: ObsContext, values=(0.0, 0.0, 0.0, 0.0, 1.0, 0.0), **_) -> np.ndarray:
+    return np.asarray(values, dtype=np.float64)
+
+
+@term("robot", lambda j, a: 2 * j, "motor strength: kp then kd scale per joint; param `value` (default 1) (privileged)")
+def motor_strength(ctx: ObsContext, value: float = 1.0, **_) -> np.ndarray:
+    return np.full(2 * len(ctx.joint_pos), float(value))
+
+
 @term("reference", 1, "reference root height, m")
 def ref_root_height(ctx: ObsContext, offsets=(0,), **_) -> np.ndarray:
     return ctx.ref_state(offsets).root_pos[:, 2:3]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from gmt_play.obs.builtin import gmt_play_spec
+from gmt_play.obs.builtin import gmt_play_spec, gmt_play_teacher_spec
 from gmt_play.policy.config import from_preset
 from gmt_play.policy.metadata import write_metadata
 from gmt_train.models import ExportedPolicy, ModelConfig, MoEActor, RunningNorm
@@ -38,14 +38,16 @@ def load_exportable(ckpt: Path) -> tuple[ExportedPolicy, ModelConfig, RunConfig,
 
 
 def export_onnx(ckpt: str | Path, out: str | Path, name: str | None = None) -> Path:
+    """Students get the `gmt-play` spec. Teachers get `gmt-play-teacher`: in sim-to-sim their privileged
+    inputs are read from the simulator at nominal dynamics (they cannot run on hardware)."""
     policy, mcfg, run_cfg, kind = load_exportable(Path(ckpt))
-    if kind == "teacher":
-        raise ValueError(f"{ckpt}: teacher checkpoints need privileged observations the runtime cannot build "
-                         "on hardware; export the distilled student (gmt-train student)")  # fmt: skip
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     o = run_cfg.env.obs
-    spec = gmt_play_spec(next_frame=o.next_frame, window_offsets=o.window_offsets(), history=o.history)
+    if kind == "teacher":
+        spec = gmt_play_teacher_spec(next_frame=o.next_frame, window_offsets=o.window_offsets())
+    else:
+        spec = gmt_play_spec(next_frame=o.next_frame, window_offsets=o.window_offsets(), history=o.history)
     torch.onnx.export(policy, torch.zeros(1, mcfg.obs_dim), str(out), input_names=["obs"],
                       output_names=["actions", "gating"], dynamo=False, opset_version=17)  # fmt: skip
     cfg = from_preset("gmt", spec.name)
