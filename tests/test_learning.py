@@ -99,3 +99,21 @@ def test_gating_sums_to_one_and_no_moe_matches_parameter_count():
     n_mlp = sum(p.numel() for p in mlp.parameters())
     assert abs(n_mlp - n_moe) / n_moe < 0.1
     assert len(matched_hidden(cfg, actor.trunk.out_dim)) == len(cfg.hidden)
+
+
+@pytest.mark.slow
+def test_ablation_script_runs_every_variant(tmp_path):
+    from gmt_train.ablate import run, table, variants
+
+    base = tiny(tmp_path, total_samples=32 * 16 * 2)
+    assert set(variants(base)) == {
+        "full",
+        "no_moe",
+        "no_adaptive",
+        "no_moe_no_adaptive",
+        "next_frame_only",
+        "window_no_next",
+    }
+    rows = run(base, 32 * 16 * 2)
+    assert len(rows) == 6 and all(np.isfinite(r["E_mpjpe"]) for r in rows)
+    assert "| no_moe |" in table(rows, 1024, 7)

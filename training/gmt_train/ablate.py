@@ -1,0 +1,85 @@
+"""`gmt-train ablate`: a small version of the paper's ablation table at an equal sample budget.
+
+Variants (configuration only, no code forks): full (MoE + Adaptive Sampling + next frame and 2 s
+window), w/o MoE, w/o Adaptive Sampling, w/o both, next frame only, 2 s window without the next
+frame. Each teacher is trained for `--samples` from the same seed on the same data, then evaluated
+on every training clip from its first frame with the runtime's metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from gmt_train.run_config import RunConfig, load_run_config
+
+PAPER = {  # AMASS-test E_mpkpe (mm) from the paper, for orientation only
+    "full": 42.07, "no_moe": 42.53, "no_adaptive": 43.54, "no_moe_no_adaptive": 44.34,
+    "next_frame_only": 46.02, "window_no_next": 49.52,
+}  # fmt: skip
+
+
+def variants(base: RunConfig) -> dict[str, RunConfig]:
+    env, net = base.env, base.net
+    no_as = replace(env, sampling=replace(env.sampling, adaptive=False))
+    return {
+        "full": base,
+        "no_moe": replace(base, net=replace(net, moe=False)),
+        "no_adaptive": replace(base, env=no_as),
+        "no_moe_no_adaptive": replace(base, net=replace(net, moe=False), env=no_as),
+        "next_frame_only": replace(base, env=replace(env, obs=replace(env.obs, window_steps=0))),
+        "window_no_next": replace(base, env=replace(env, obs=replace(env.obs, next_frame=False))),
+    }
+
+
+def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[dict]:
+    from gmt_train.evaluate import evaluate
+    from gmt_train.train import split_data, train_teacher
+
+    rows = []
+    for name, cfg in variants(base).items():
+        if only and name not in only:
+            continue
+        cfg = replace(cfg, name=f"{base.name}_ablate_{name}", total_samples=samples, eval_every=0)
+        t = time.time()
+        out = train_teacher(cfg, resume=True, quiet=True)
+        wall = time.time() - t
+        import torch
+
+        state = torch.load(cfg.run_dir / "teacher_last.pt", map_location="cpu", weights_only=False)
+        from gmt_train.export import _model_config
+        from gmt_train.ppo import ActorCritic
+
+        mcfg = _model_config(state["model_config"])
+        model = ActorCritic(mcfg, mcfg)
+        model.load_state_dict(state["model"])
+        train, _ = split_data(cfg)
+        ev = evaluate(lambda x, m=model: m.actor(m.actor_norm(x))[0], train, cfg.env, "teacher", cfg.eval_seconds)
+        rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, **ev["aggregate"],
+                     "paper_E_mpkpe": PAPER[name]})  # fmt: skip
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def table(rows: list[dict], samples: int, clips: int) -> str:
+    lines = [f"Ablation at {samples / 1e6:.2f}M samples per variant, {clips} training clips, evaluated from each clip's start",
+             "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | paper E_mpkpe (AMASS-test) |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r['variant']} | {r['E_mpkpe']:.1f} | {r['E_mpjpe']:.4f} | {r['E_vel']:.3f} | {r['E_yaw_vel']:.3f} | "
+                     f"{r['completion']:.0%} | {r['paper_E_mpkpe']:.2f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(args) -> int:
+    base = load_run_config(args.config)
+    rows = run(base, args.samples, args.only)
+    from gmt_train.train import split_data
+
+    text = table(rows, args.samples, len(split_data(base)[0]))
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
