@@ -87,6 +87,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
             for k in ("obs", "critic_obs", "actions", "logp", "values", "mu", "std", "rewards", "dones", "time_outs")
         }
         terms_sum: dict[str, float] = {}
+        terms_n: dict[str, int] = {}
         for _ in range(T):
             o, co = obs["teacher"], obs["critic"]
             model.actor_norm.update(o)
@@ -96,8 +97,9 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
             for k, val in (("obs", o), ("critic_obs", co), ("actions", a), ("logp", logp), ("values", v), ("mu", mu),
                            ("std", std), ("rewards", r), ("dones", d.float()), ("time_outs", extras["time_outs"].float())):  # fmt: skip
                 buf[k].append(val)
-            for k2, v2 in extras["log"].items():
-                terms_sum[k2] = terms_sum.get(k2, 0.0) + v2 / T
+            for k2, v2 in extras["log"].items():  # some entries are logged only now and then: average
+                terms_sum[k2] = terms_sum.get(k2, 0.0) + v2  # over the steps that carried them
+                terms_n[k2] = terms_n.get(k2, 0) + 1
             ep_ret += r.numpy()
             ep_len += 1
             done = d.numpy()
@@ -119,7 +121,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         t_update = time.time() - t_up
         it += 1
         samples += T * n
-        row = {**stats, **terms_sum, "time/collect_s": t_collect, "time/update_s": t_update,
+        row = {**stats, **{k: v / terms_n[k] for k, v in terms_sum.items()}, "time/collect_s": t_collect, "time/update_s": t_update,
                "time/update_share": t_update / (time.time() - t_iter)}  # fmt: skip
         if finished_ret:
             row["episode/return"] = float(np.mean(finished_ret[-200:]))
