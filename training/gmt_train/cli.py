@@ -42,6 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--only", nargs="*", default=None, help="variant names to run")
     ab.add_argument("--out", default=None, help="also write the table (markdown) here")
     ab.set_defaults(func=lambda a: __import__("gmt_train.ablate", fromlist=["main"]).main(a))
+    pl = sub.add_parser("plot", help="training curves of a run as a PNG")
+    pl.add_argument("run_dir")
+    pl.add_argument("--out", default=None)
+    pl.set_defaults(
+        func=lambda a: print(f"wrote {__import__('gmt_train.plot', fromlist=['plot_run']).plot_run(a.run_dir, a.out)}")
+    )
     e = sub.add_parser("export", help="student checkpoint -> ONNX with gmt-play metadata (actions, gating)")
     e.add_argument("checkpoint")
     e.add_argument("out")

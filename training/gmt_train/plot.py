@@ -1,0 +1,61 @@
+"""`gmt-train plot RUN_DIR`: training curves from progress.csv (return, episode length, reward terms,
+losses, time split) as one PNG."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+
+def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    if not rows:
+        raise ValueError(f"{run_dir}/progress.csv has no rows yet")
+    x = [float(r["samples"]) / 1e6 for r in rows]
+
+    def series(key):
+        pts = [(xi, float(r[key])) for xi, r in zip(x, rows) if r.get(key) not in (None, "")]
+        return [p[0] for p in pts], [p[1] for p in pts]
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    ax = axes[0, 0]
+    ax.plot(*series("episode/return"), label="episode return")
+    ax2 = ax.twinx()
+    ax2.plot(*series("episode/length"), color="tab:orange", alpha=0.6, label="episode length (steps)")
+    ax.set_title("episodes")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2.legend(loc="lower right", fontsize=8)
+    ax = axes[0, 1]
+    for k in rows[-1]:
+        if k.startswith("/reward/") and k not in ("/reward/alive",):
+            ax.plot(*series(k), label=k[8:], lw=1)
+    ax.set_title("reward terms (mean per step)")
+    ax.legend(fontsize=7, ncol=2)
+    ax = axes[1, 0]
+    for k in ("loss/value", "loss/surrogate", "kl"):
+        if k in rows[-1]:
+            ax.plot(*series(k), label=k, lw=1)
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.set_title("learner")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    ax.plot(*series("time/update_share"), label="update share of wall time")
+    for k in ("/episode/fall_rate", "/episode/tracking_fail_rate"):
+        if k in rows[-1]:
+            ax.plot(*series(k), label=k[9:], lw=1)
+    ax.set_title("time split and terminations")
+    ax.legend(fontsize=8)
+    for a in axes.flat:
+        a.set_xlabel("samples (M)")
+    fig.suptitle(f"gmt-train: {run_dir.name}")
+    fig.tight_layout()
+    out = Path(out) if out else run_dir / "curves.png"
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out
