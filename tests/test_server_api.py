@@ -312,3 +312,24 @@ def test_seek_after_a_loop_and_play_after_a_fall(tmp_path, policies_dir):
         time.sleep(st["duration"] / 2 + 1.0)  # at 2x the first pass is over: the clip has looped
         st = c.post(f"/api/sessions/{sid}/control", json={"action": "seek", "time": 1.0}).json()
         assert st["clip_time"] == pytest.approx(1.0, abs=1e-6) and st["motion_time"] > st["duration"]
+
+
+def test_uploads_from_the_3d_view(tmp_path):
+    """viser's upload button: stored and validated like POST uploads, then played; bad files are reported."""
+    wave = (REPO / "motions" / "wave.npz").read_bytes()
+    for processes in (True, False):
+        with make_client(tmp_path / str(processes), session_processes=processes) as c:
+            sid = new_session(c)
+            s = c.app.state.manager.sessions[sid]
+            if processes:
+                s._view_upload("my wave.npz", wave)  # what the worker hands over from its viser thread
+                s._view_upload("evil.pkl", EVIL)
+            else:
+                s.handle_view_upload("my wave.npz", wave)
+                s.handle_view_upload("evil.pkl", EVIL)
+            deadline = time.time() + 10
+            while time.time() < deadline and c.get(f"/api/sessions/{sid}").json()["motion"]["name"] != "my_wave":
+                time.sleep(0.1)
+            assert c.get(f"/api/sessions/{sid}").json()["motion"]["name"] == "my_wave"
+            names = [m["name"] for m in c.get("/api/motions", params={"session": sid}).json()["motions"]]
+            assert "my_wave" in names and "evil" not in names

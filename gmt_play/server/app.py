@@ -35,7 +35,7 @@ class Control(BaseModel):
     ghost(visible), policy(policy_id or null), auto_reset(value); play, pause, step, reset, start_here take none."""
 
     action: Literal["play", "pause", "step", "reset", "seek", "start_here", "speed", "loop", "push", "random_push",
-                    "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset"]  # fmt: skip
+                    "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset", "upload_status"]  # fmt: skip
     time: float | None = None
     value: float | bool | None = None
     direction: float | None = None
@@ -50,6 +50,7 @@ class Control(BaseModel):
     follow: bool | None = None
     visible: bool | None = None
     policy_id: str | None = None
+    text: str | None = None
 
 
 async def _read_limited(upload: UploadFile, limit: int) -> bytes:
@@ -65,7 +66,8 @@ async def _read_limited(upload: UploadFile, limit: int) -> bytes:
 def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps)
     manager = SessionManager(catalog, config.max_sessions, config.idle_timeout_s, config.viser_port,
-                             direct_view=not config.public, processes=config.session_processes)  # fmt: skip
+                             direct_view=not config.public, processes=config.session_processes,
+                             upload_limit=config.upload_limit_bytes)  # fmt: skip
 
     @asynccontextmanager
     async def lifespan(_: FastAPI):

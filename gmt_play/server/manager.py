@@ -16,7 +16,7 @@ class SessionLimitError(RuntimeError):
 
 class SessionManager:
     def __init__(self, catalog, max_sessions: int = 4, idle_timeout_s: float = 30.0, view_port: int = 0,
-                 direct_view: bool = True, processes: bool = True):  # fmt: skip
+                 direct_view: bool = True, processes: bool = True, upload_limit: int = 50 * 2**20):  # fmt: skip
         self.catalog = catalog
         self.max_sessions = max_sessions
         self.idle_timeout_s = idle_timeout_s
@@ -24,6 +24,7 @@ class SessionManager:
         self._lock = threading.Lock()
         self._starting = 0
         self.view_port, self.direct_view, self.processes = view_port, direct_view, processes
+        self.upload_limit = upload_limit
         self._stop = threading.Event()
         self._reaper = threading.Thread(target=self._reap, name="session-reaper", daemon=True)
         self._reaper.start()
@@ -42,7 +43,7 @@ class SessionManager:
                 )
             else:
                 s = PlaygroundSession(self.catalog, motion_id, policy_id, view_port=self.view_port,
-                                      direct_view=self.direct_view)  # fmt: skip
+                                      direct_view=self.direct_view, upload_limit=self.upload_limit)  # fmt: skip
         finally:
             with self._lock:
                 self._starting -= 1

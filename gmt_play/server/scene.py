@@ -28,6 +28,11 @@ class SessionScene:
         self.ghost_data = mujoco.MjData(robot.model)
         self._add_ghost()
         self.ghost_visible = True
+        # Uploads from inside the 3D view (viser's own upload button), beside the page's file input.
+        self.upload_button = self.server.gui.add_upload_button(
+            "Upload motion", icon=viser.Icon.UPLOAD, hint="a motion file: .npz, .pkl or .csv (with a .json fps sidecar)"
+        )
+        self.upload_status = self.server.gui.add_markdown("")
         self._pending: tuple | None = None
 
     @property

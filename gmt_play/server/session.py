@@ -43,7 +43,8 @@ class PlaygroundSession:
     """Created by the SessionManager; everything that touches MuJoCo runs on the session thread."""
 
     def __init__(self, catalog, motion_id: str, policy_id: str | None, owner: str | None = None,
-                 view_port: int = 0, direct_view: bool = True, on_message=None):  # fmt: skip
+                 view_port: int = 0, direct_view: bool = True, on_message=None, on_upload=None,
+                 upload_limit: int = 50 * 2**20):  # fmt: skip
         self.id = owner or uuid.uuid4().hex
         self.catalog = catalog
         self.created = time.time()
@@ -73,6 +74,8 @@ class PlaygroundSession:
         self._last_draw = 0.0
         self.view_port, self.direct_view = view_port, direct_view
         self.on_message = on_message  # called with (seq, json text) for every published message
+        self.on_upload = on_upload  # (name, bytes) -> None: hands a 3D-view upload to the API process
+        self.upload_limit = upload_limit
         self._setup(motion_id, policy_id)
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
         self._thread.start()
@@ -97,6 +100,7 @@ class PlaygroundSession:
             robot = load_robot("g1_23dof")
         if self.scene is None or self.scene.robot.variant != robot.variant:
             old, self.scene = self.scene, SessionScene(robot, f"gmt-play · {self.id[:6]}", self.view_port)
+            self.scene.upload_button.on_upload(self._on_view_upload)
             if old is not None:
                 old.close()
         self.robot = robot  # same joint layout as the scene's robot: the scene draws this robot's qpos
@@ -109,6 +113,26 @@ class PlaygroundSession:
         self.step_count = 0
         self.reason = None
         self.status = "running"
+
+    def _on_view_upload(self, _event) -> None:
+        f = self.scene.upload_button.value
+        self.handle_view_upload(f.name, f.content)
+
+    def handle_view_upload(self, name: str, content: bytes) -> None:
+        """viser's thread: validate and store the file, then switch to it (never touching MuJoCo here)."""
+        self.scene.upload_status.content = f"checking *{name}* …"
+        if self.on_upload is not None:  # a session process: the API process owns the catalog
+            self.on_upload(name, content)
+            return
+        from gmt_play.server.catalog import UploadError
+
+        try:
+            entry = self.catalog.upload_motion(self.id, name, content, self.upload_limit)
+        except UploadError as err:
+            self.scene.upload_status.content = f"**upload failed:** {err}"
+            return
+        self.commands.put(Command("motion", {"motion_id": entry.id, "blend": 1.0}))
+        self.scene.upload_status.content = f"uploaded *{entry.name}*: playing it"
 
     @property
     def mode(self) -> str:
@@ -179,6 +203,8 @@ class PlaygroundSession:
             self.reference.set_override(joints, float(args.get("weight", 1.0)))
         elif a == "heading":
             self.reference.set_heading(float(args["degrees"]))
+        elif a == "upload_status":
+            self.scene.upload_status.content = str(args.get("text", ""))
         elif a == "auto_reset":
             self.auto_reset = bool(args["value"])
         elif a == "camera":

@@ -58,7 +58,7 @@ class _WorkerCatalog:
 
 
 def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries: dict, view_port: int,
-                 direct_view: bool) -> None:  # fmt: skip
+                 direct_view: bool, upload_limit: int) -> None:  # fmt: skip
     from gmt_play.server.session import PlaygroundSession
 
     lock = threading.Lock()
@@ -71,7 +71,8 @@ def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries:
     catalog.add(entries)
     try:
         session = PlaygroundSession(catalog, motion_id, policy_id, owner=sid, view_port=view_port,
-                                    direct_view=direct_view, on_message=lambda seq, text: send(("msg", seq, text)))  # fmt: skip
+                                    direct_view=direct_view, on_message=lambda seq, text: send(("msg", seq, text)),
+                                    on_upload=lambda name, data: send(("upload", name, data)), upload_limit=upload_limit)  # fmt: skip
     except Exception as err:
         send(("started", str(err), None))
         return
@@ -117,7 +118,9 @@ class _SceneInfo:
 
 
 class RemoteSession:
-    def __init__(self, catalog, sid: str, motion_id: str, policy_id: str | None, view_port: int, direct_view: bool):
+    def __init__(self, catalog, sid: str, motion_id: str, policy_id: str | None, view_port: int, direct_view: bool,
+                 upload_limit: int = 50 * 2**20):  # fmt: skip
+        self.upload_limit = upload_limit
         self.id = sid
         self.catalog = catalog
         self.created = self.last_seen = time.time()
@@ -132,7 +135,7 @@ class RemoteSession:
         self._conn, child = ctx.Pipe()
         entries = self._entries(motion_ids=[motion_id], policy_ids=[policy_id] if policy_id else [])
         self.process = ctx.Process(
-            target=_worker_main, args=(child, sid, motion_id, policy_id, entries, view_port, direct_view),
+            target=_worker_main, args=(child, sid, motion_id, policy_id, entries, view_port, direct_view, upload_limit),
             name=f"gmt-play-session-{sid[:6]}", daemon=True,
         )  # fmt: skip
         self.process.start()
@@ -158,6 +161,19 @@ class RemoteSession:
         self._reader.start()
         self.last_seen = time.time()  # starting a process takes seconds: idle time counts from now
 
+    def _view_upload(self, name: str, data: bytes) -> None:
+        from gmt_play.server.catalog import UploadError
+
+        try:
+            entry = self.catalog.upload_motion(self.id, name, data, self.upload_limit)
+            self.command("motion", motion_id=entry.id, blend=1.0)
+            self.call("upload_status", text=f"uploaded *{entry.name}*: playing it")
+        except (UploadError, ValueError) as err:
+            try:
+                self.call("upload_status", text=f"**upload failed:** {err}")
+            except (ValueError, TimeoutError, SessionEnded):
+                pass
+
     def _entries(self, motion_ids=(), policy_ids=()) -> dict:
         out: dict = {"motions": [], "policies": []}
         for mid in motion_ids:
@@ -176,6 +192,8 @@ class RemoteSession:
             if msg[0] == "msg":
                 self.messages.append((msg[1], msg[2]))
                 self.seq = msg[1]
+            elif msg[0] == "upload":  # from the 3D view's upload button: store here, then play it there
+                threading.Thread(target=self._view_upload, args=(msg[1], msg[2]), daemon=True).start()
             elif msg[0] == "ack":
                 slot = self._pending.get(msg[1])
                 if slot is not None:
