@@ -68,11 +68,11 @@ def test_standing_on_home_pose_touches_ground_without_penetration(robot23):
     data = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, data, m.key("home").id)
     mujoco.mj_kinematics(m, data)
-    from gmt_play.motion.kinematics import _lowest
+    from gmt_play.motion.kinematics import lowest_geom_z
 
     geoms = np.nonzero((m.geom_group == 3) & (m.geom_bodyid > 0))[0]
     # The default (knees bent) pose at pelvis 0.793 m puts the soles at most a few cm off the ground.
-    assert -0.06 < _lowest(m, data, geoms) < 0.06
+    assert -0.06 < lowest_geom_z(m, data, geoms) < 0.06
 
 
 def test_self_collision_switch():

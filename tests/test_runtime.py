@@ -107,9 +107,9 @@ def test_start_pose_on_reference_without_penetration():
     motion = walking_motion()
     motion = motion.copy(root_pos=motion.root_pos - [0, 0, 0.2])  # asks for the feet 20 cm underground
     sim = gmt_sim(lambda obs, t: np.zeros(23), motion=motion)
-    from gmt_play.motion.kinematics import _lowest
+    from gmt_play.motion.kinematics import lowest_geom_z
 
-    assert _lowest(sim.model, sim.data, sim._collision_geoms) > -1e-6
+    assert lowest_geom_z(sim.model, sim.data, sim._collision_geoms) > -1e-6
     np.testing.assert_allclose(sim.data.qpos[sim.qadr], motion.joint_pos[0], atol=1e-9)
 
 

@@ -32,11 +32,12 @@ def lowest_point(robot: Robot, motion: Motion, geom_group: int = 3) -> np.ndarra
     for t in range(motion.num_frames):
         robot.set_qpos(data, motion.root_pos[t], motion.root_quat_wxyz[t], motion.joint_pos[t])
         mujoco.mj_kinematics(m, data)
-        out[t] = _lowest(m, data, geoms)
+        out[t] = lowest_geom_z(m, data, geoms)
     return out
 
 
-def _lowest(m: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> float:
+def lowest_geom_z(m: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> float:
+    """Lowest z of the given geoms (capsule ends and sphere bottoms exact, other shapes by their size)."""
     lo = np.inf
     for g in geoms:
         kind = m.geom_type[g]

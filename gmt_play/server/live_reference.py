@@ -43,7 +43,7 @@ class LiveReference:
         self.override: dict[int, float] = {}  # joint index -> target angle
         self.override_weight = 0.0
         self.queue: list[int] = []
-        self._segments = [Segment(0.0, 0)]
+        self._segment = Segment(0.0, 0)  # one at a time: a switch starts a new one
         self._lock = threading.RLock()
         self._data = mujoco.MjData(robot.model)
         names = robot.joint_names
@@ -53,7 +53,7 @@ class LiveReference:
 
     @property
     def segment(self) -> Segment:
-        return self._segments[-1]
+        return self._segment
 
     @property
     def duration(self) -> float:
@@ -104,7 +104,7 @@ class LiveReference:
             turned = quat.rotate(quat.from_euler_xyz(0.0, 0.0, yaw), first.root_pos[0])
             shift = robot_state.root_pos[0] - turned
             shift[2] = 0.0
-            self._segments = [Segment(now, clip, yaw, shift, blend, robot_state)]
+            self._segment = Segment(now, clip, yaw, shift, blend, robot_state)
 
     def add_motion(self, motion: Motion) -> int:
         """Append a clip to the library (for switching to it); returns its index."""
@@ -124,7 +124,7 @@ class LiveReference:
     def restart(self, clip: int | None = None) -> None:
         """Back to a single segment at time 0 (used by reset and 'start here')."""
         with self._lock:
-            self._segments = [Segment(0.0, self.segment.clip if clip is None else clip)]
+            self._segment = Segment(0.0, self.segment.clip if clip is None else clip)
 
     # -- internals ---------------------------------------------------------------------------------
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from gmt_play import quat
 from gmt_play.metrics import failure_reason
-from gmt_play.motion.kinematics import _lowest
+from gmt_play.motion.kinematics import lowest_geom_z
 from gmt_play.obs.context import ObsContext, Reference
 from gmt_play.obs.spec import ObsBuilder
 from gmt_play.policy.load import LoadedPolicy
@@ -169,7 +169,7 @@ class Simulator:
         d.qvel[self.vadr] = s.joint_vel[0]
         mujoco.mj_kinematics(m, d)
         if self.options.adjust_height:
-            low = _lowest(m, d, self._collision_geoms)
+            low = lowest_geom_z(m, d, self._collision_geoms)
             if low < 0:
                 d.qpos[2] -= low
         mujoco.mj_forward(m, d)
