@@ -25,7 +25,6 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     import torch
-
     from gmt_train.env.tracking_env import TrackingEnv
     from gmt_train.run_config import load_run_config
     from gmt_train.train import split_data, train_teacher
