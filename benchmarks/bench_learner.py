@@ -57,9 +57,13 @@ def main() -> None:
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"learner ({out['device']}, {args.envs} envs x {cfg.ppo.steps_per_env} steps = {per_iter} samples/iteration):")
+    print(
+        f"learner ({out['device']}, {args.envs} envs x {cfg.ppo.steps_per_env} steps = {per_iter} samples/iteration):"
+    )
     print(f"  PPO update {upd:.2f} s/iteration = {share:.0%} of wall time; collection {coll:.2f} s")
-    print(f"  end-to-end training {out['training_samples_per_s']:.0f} samples/s; environment alone {env_only:.0f} samples/s")
+    print(
+        f"  end-to-end training {out['training_samples_per_s']:.0f} samples/s; environment alone {env_only:.0f} samples/s"
+    )
 
 
 if __name__ == "__main__":

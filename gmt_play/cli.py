@@ -9,6 +9,7 @@ import sys
 def build_parser() -> argparse.ArgumentParser:
     from gmt_play.evaluation import cli as eval_cli
     from gmt_play.motion import cli as motion_cli
+    from gmt_play.retarget import cli as retarget_cli
     from gmt_play.robot import cli as robot_cli
     from gmt_play.server import cli as serve_cli
     from gmt_play.sim import cli as sim_cli
@@ -23,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         sim_cli.register,
         eval_cli.register,
         serve_cli.register,
+        retarget_cli.register,
     ):
         register(sub)
     return parser

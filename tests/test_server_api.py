@@ -333,3 +333,17 @@ def test_uploads_from_the_3d_view(tmp_path):
             assert c.get(f"/api/sessions/{sid}").json()["motion"]["name"] == "my_wave"
             names = [m["name"] for m in c.get("/api/motions", params={"session": sid}).json()["motions"]]
             assert "my_wave" in names and "evil" not in names
+
+
+def test_human_motion_uploads_are_retargeted(client):
+    from conftest import shared_path
+
+    bvh = shared_path("data", "human", "bvh_cmu", "scaled_131_01.bvh").read_bytes()
+    sid = new_session(client)
+    r = client.post("/api/motions", data={"session_id": sid}, files={"file": ("cmu walk.bvh", bvh)})
+    assert r.status_code == 200, r.text
+    assert r.json()["joint_set"] == "g1_23dof" and r.json()["frames"] > 100
+    bad = client.post(
+        "/api/motions", data={"session_id": sid}, files={"file": ("broken.bvh", b"HIERARCHY\nROOT Hips\n{")}
+    )
+    assert bad.status_code == 400 and "broken.bvh" in bad.json()["detail"]
