@@ -166,7 +166,7 @@ history = { length = 20, terms = [ { term = "base_ang_vel", scale = 0.25 }, { te
 
 
 def test_spec_file_reproduces_builtin(robot23, tmp_path):
-    import tomllib
+    tomllib = pytest.importorskip("tomllib", reason="Python 3.11+ (the project reads TOML with tomli on 3.10)")
 
     from gmt_play.policy.load import load_spec
 

@@ -7,7 +7,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import tomllib
+
+try:  # Python 3.11+
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 from gmt_play.obs.builtin import BUILTIN_SPECS
 from gmt_play.obs.spec import ObsBuilder, ObsSpec, SpecError, spec_from_dict, spec_from_json_dict

@@ -414,7 +414,10 @@ def _read_mapping_file(path: Path) -> dict:
         except json.JSONDecodeError as err:
             raise MotionFormatError(path, None, f"invalid JSON ({err})") from None
     try:
-        import tomllib
+        try:  # Python 3.11+
+            import tomllib
+        except ImportError:  # pragma: no cover - Python 3.10
+            import tomli as tomllib
     except ImportError:  # Python 3.10
         raise MotionFormatError(
             path, None, "TOML mapping files need Python >= 3.11; write the mapping as JSON"

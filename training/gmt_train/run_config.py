@@ -7,7 +7,10 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import tomllib
+try:  # Python 3.11+
+    import tomllib
+except ImportError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 from gmt_train.env.adaptive_sampling import SamplingConfig
 from gmt_train.env.config import EnvConfig, ObsConfig, RandomizationConfig, RewardConfig
