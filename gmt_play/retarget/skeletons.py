@@ -91,6 +91,16 @@ SMPL22 = Skeleton(
     description="SMPL's first 22 joints (MDM output, HumanML3D new_joints)",
 )  # fmt: skip
 
+# Both CMU namings share one hierarchy (31 joints, same order).
+_CMU_PARENTS = (
+    -1,
+    0, 1, 2, 3, 4,
+    0, 6, 7, 8, 9,
+    0, 11, 12, 13, 14, 15,
+    13, 17, 18, 19, 20, 21, 20,
+    13, 24, 25, 26, 27, 28, 27,
+)  # fmt: skip
+
 CMU_CGSPEED = Skeleton(
     name="cmu_cgspeed",
     joint_names=(
@@ -101,14 +111,7 @@ CMU_CGSPEED = Skeleton(
         "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftFingerBase", "LeftHandIndex1", "LThumb",
         "RightShoulder", "RightArm", "RightForeArm", "RightHand", "RightFingerBase", "RightHandIndex1", "RThumb",
     ),
-    parents=(
-        -1,
-        0, 1, 2, 3, 4,
-        0, 6, 7, 8, 9,
-        0, 11, 12, 13, 14, 15,
-        13, 17, 18, 19, 20, 21, 20,
-        13, 24, 25, 26, 27, 28, 27,
-    ),
+    parents=_CMU_PARENTS,
     canonical=_sided(
         {
             # Neck has a zero OFFSET (it sits on Spine1); Neck1 is the base of the neck.
@@ -131,14 +134,7 @@ CMU_ASF = Skeleton(
         "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist", "lhand", "LFingers", "LThumb",
         "RightCollar", "RightShoulder", "RightElbow", "RightWrist", "rhand", "RFingers", "RThumb",
     ),
-    parents=(
-        -1,
-        0, 1, 2, 3, 4,
-        0, 6, 7, 8, 9,
-        0, 11, 12, 13, 14, 15,
-        13, 17, 18, 19, 20, 21, 20,
-        13, 24, 25, 26, 27, 28, 27,
-    ),
+    parents=_CMU_PARENTS,
     canonical=_sided(
         {
             # lowerneck has a zero OFFSET (it sits on Chest2); Neck is the base of the neck.
