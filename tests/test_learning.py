@@ -117,3 +117,35 @@ def test_ablation_script_runs_every_variant(tmp_path):
     rows = run(base, 32 * 16 * 2)
     assert len(rows) == 6 and all(np.isfinite(r["E_mpjpe"]) for r in rows)
     assert "| no_moe |" in table(rows, 1024, 7)
+
+
+def test_model_card_is_written_from_the_measurements(trained, tmp_path):
+    """`gmt-train card`: every number in the card comes from the logs and the eval report."""
+    import csv
+    import json
+
+    from gmt_train.card import write_card
+    from gmt_train.distill import train_student
+    from gmt_train.export import export_onnx
+
+    from gmt_play.cli import main as play
+
+    cfg, _ = trained
+    if not (cfg.run_dir / "student" / "progress.csv").exists():
+        train_student(cfg, cfg.run_dir / "teacher_last.pt", resume=False, quiet=True)
+    onnx_path = export_onnx(cfg.run_dir / "student_last.pt", tmp_path / "tiny_student.onnx")
+    ev = tmp_path / "eval"
+    clips = ["motions/stand.npz", "motions/wave.npz"]
+    assert play(["eval", "--policy", str(onnx_path), "--motions", *clips, "--out", str(ev), "--duration", "1"]) == 0
+    report = json.loads((ev / "report.json").read_text())
+    notes = tmp_path / "notes.md"
+    notes.write_text("- seen in the viewer: arms lag on fast waves")
+    card = write_card(cfg.run_dir, ev / "report.json", onnx_path, tmp_path / "card.md", notes).read_text()
+    stand = next(c for c in report["clips"] if c["motion"] == "stand")
+    assert f"{stand['E_mpkpe']:.1f}" in card and f"{stand['E_mpjpe']:.3f}" in card
+    assert len(stand["gating_mean"]) == 3 and sum(stand["gating_mean"]) == pytest.approx(1.0, abs=1e-5)
+    assert sum(stand["gating_top_share"]) == pytest.approx(1.0)
+    assert "expert 2" in card and "G1 Moves" in card and "CC-BY-4.0" in card
+    teacher_rows = list(csv.DictReader(open(cfg.run_dir / "progress.csv")))
+    assert f"{int(teacher_rows[-1]['samples']) / 1e6:.2f} M" in card
+    assert "every shipped motion completed" in card and "arms lag on fast waves" in card

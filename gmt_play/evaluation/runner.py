@@ -77,7 +77,11 @@ def run_job(job: EvalJob) -> ClipResult:
             "E_mpjpe": errs.E_mpjpe[::stride].tolist(),
         }
         if ep.records[0].gating is not None:
-            series["gating"] = ep.stack("gating")[::stride].tolist()
+            g = ep.stack("gating")
+            series["gating"] = g[::stride].tolist()
+            # Which expert carries the clip, and how often each one is the strongest (model cards).
+            summary["gating_mean"] = g.mean(axis=0).tolist()
+            summary["gating_top_share"] = (np.bincount(g.argmax(axis=1), minlength=g.shape[1]) / len(g)).tolist()
     return ClipResult(job.index, name, job.label, summary, series)
 
 

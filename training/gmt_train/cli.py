@@ -48,6 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(
         func=lambda a: print(f"wrote {__import__('gmt_train.plot', fromlist=['plot_run']).plot_run(a.run_dir, a.out)}")
     )
+    mc = sub.add_parser("card", help="a policy's model card from its run logs, data and a gmt-play eval report")
+    mc.add_argument("--run", required=True, help="run folder (runs/<name>) with progress.csv and student/")
+    mc.add_argument("--report", required=True, help="report.json written by `gmt-play eval`")
+    mc.add_argument("--policy", required=True, help="the exported ONNX the card describes")
+    mc.add_argument("--out", required=True, help="where to write the card (policies/<name>.md)")
+    mc.add_argument("--notes", default=None, help="markdown appended under 'Known failure modes'")
+    mc.set_defaults(func=lambda a: __import__("gmt_train.card", fromlist=["main"]).main(a))
     e = sub.add_parser("export", help="student checkpoint -> ONNX with gmt-play metadata (actions, gating)")
     e.add_argument("checkpoint")
     e.add_argument("out")

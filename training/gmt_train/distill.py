@@ -4,6 +4,7 @@ every visited state with its action mean; the student minimises the L2 distance 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from gmt_train.logging_utils import RunLog
 from gmt_train.models import ModelConfig, MoEActor, RunningNorm
 from gmt_train.ppo import ActorCritic
 from gmt_train.run_config import RunConfig
-from gmt_train.train import device, model_config, save, split_data
+from gmt_train.train import device, learner_threads, model_config, save, split_data
 
 
 def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig]:
@@ -62,6 +63,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
     T, n = cfg.ppo.steps_per_env, env.num_envs
     losses: list[float] = []
     while samples < cfg.student_samples and (max_iterations is None or it < max_iterations):
+        t_iter = time.time()
         s_obs, labels = [], []
         falls = 0.0
         for _ in range(T):
@@ -74,20 +76,18 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
             obs, _, _, extras = env.step(act)  # the student drives: DAgger visits the student's states
             falls += extras["log"]["/episode/fall_rate"] / T
         x, y = torch.cat(s_obs), torch.cat(labels)
-        epoch_loss = 0.0
-        for _ in range(cfg.student_epochs):
-            perm = torch.randperm(x.shape[0])
-            for chunk in perm.split(max(1, x.shape[0] // 4)):
-                loss = ((student(x[chunk])[0] - y[chunk]) ** 2).mean()
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
-                opt.step()
-                epoch_loss += loss.item()
+        with learner_threads(cfg.learner_threads or cfg.env.threads):
+            epoch_loss = _fit(student, opt, x, y, cfg.student_epochs)
         it += 1
         samples += T * n
         losses.append(epoch_loss / (cfg.student_epochs * 4))
-        log.write(samples, {"loss/imitation": losses[-1], "episode/fall_rate": falls})
+        row = {"loss/imitation": losses[-1], "episode/fall_rate": falls, "time/iteration_s": time.time() - t_iter}
+        if held and cfg.eval_every and it % cfg.eval_every == 0:
+            from gmt_train.evaluate import evaluate
+
+            last = evaluate(lambda o: student(o)[0], held, cfg.env, "student", cfg.eval_seconds)
+            row.update({f"eval/{k}": v for k, v in last["aggregate"].items()})
+        log.write(samples, row)
         if not quiet:
             log.progress(samples, f"it {it} | imitation loss {losses[-1]:.4f} | falls/step {falls:.4f}")
         if it % cfg.checkpoint_every == 0:
@@ -97,6 +97,21 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
          model_config=scfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
     log.close()
     return {"iterations": it, "samples": samples, "losses": losses, "held_out": [m.name for m in held]}
+
+
+def _fit(student: Student, opt, x: torch.Tensor, y: torch.Tensor, epochs: int) -> float:
+    """L2 regression of the student's action means onto the teacher's labels; summed minibatch loss."""
+    total = 0.0
+    for _ in range(epochs):
+        perm = torch.randperm(x.shape[0])
+        for chunk in perm.split(max(1, x.shape[0] // 4)):
+            loss = ((student(x[chunk])[0] - y[chunk]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
+            opt.step()
+            total += loss.item()
+    return total
 
 
 __all__ = ["train_student", "load_teacher", "Student", "np"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,19 @@ def device() -> torch.device:
     # MuJoCo's rollout threads have the cores during collection anyway.
     torch.set_num_threads(1)
     return torch.device("cpu")
+
+
+@contextmanager
+def learner_threads(n: int):
+    """Give the big-batch update all the cores: the rollout threads are idle then (measured on the
+    default teacher's update: 1.85 s with one thread, 1.08 s with two)."""
+    before = torch.get_num_threads()
+    if not torch.cuda.is_available():
+        torch.set_num_threads(max(1, n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def split_data(cfg: RunConfig):
@@ -117,7 +131,8 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         flat = {k: v.reshape(T * n, *v.shape[2:]) for k, v in stacked.items()}
         flat["adv"], flat["returns"] = adv.reshape(-1), ret.reshape(-1)
         t_up = time.time()
-        stats = algo.update(flat)
+        with learner_threads(cfg.learner_threads or cfg.env.threads):
+            stats = algo.update(flat)
         t_update = time.time() - t_up
         it += 1
         samples += T * n
