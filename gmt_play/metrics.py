@@ -8,7 +8,10 @@ Per step, over the 9 key bodies and the joints:
   E_yaw_vel (rad/s) absolute difference of root yaw rates;
   global MPKPE (mm) mean L2 distance of key bodies in the world frame (PHC-style).
 A clip fails when the robot falls (pelvis below 0.3 m or torso tilt beyond 60 deg) or the mean
-key-body error exceeds 0.5 m; completion is the fraction of the clip tracked before failure.
+key-body error exceeds 0.5 m — measured as E_mpkpe is (root-relative, heading frame) by default,
+or in the world frame (`key_body_frame="global"`, stricter: it also counts drift of the whole
+body, which a policy without global position input cannot observe); completion is the fraction of
+the clip tracked before failure.
 """
 
 from __future__ import annotations
@@ -77,7 +80,12 @@ def step_errors(
 class FailureRule:
     min_pelvis_height: float = 0.3  # m
     max_tilt: float = np.deg2rad(60.0)  # rad, torso tilt from vertical
-    max_key_body_error: float = 0.5  # m, mean global key-body distance
+    max_key_body_error: float = 0.5  # m, mean key-body distance...
+    key_body_frame: str = "local"  # ...as E_mpkpe measures it ("local") or in the world ("global")
+
+    def __post_init__(self):
+        if self.key_body_frame not in ("local", "global"):
+            raise ValueError(f"failure rule: key_body_frame must be 'local' or 'global', not {self.key_body_frame!r}")
 
 
 def tilt_angle(body_quat: np.ndarray) -> np.ndarray:

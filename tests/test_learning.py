@@ -149,3 +149,18 @@ def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     teacher_rows = list(csv.DictReader(open(cfg.run_dir / "progress.csv")))
     assert f"{int(teacher_rows[-1]['samples']) / 1e6:.2f} M" in card
     assert "every shipped motion completed" in card and "arms lag on fast waves" in card
+
+
+def test_no_moe_flag_trains_an_mlp_in_its_own_run_folder(tmp_path):
+    import json
+
+    from gmt_train.cli import main as train_cli
+
+    cfg = tiny(tmp_path)
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(cfg.to_dict(), default=list))
+    assert train_cli(["teacher", "--config", str(path), "--no-moe", "--iterations", "1"]) == 0
+    state = torch.load(tmp_path / "tiny_no_moe" / "teacher_last.pt", map_location="cpu", weights_only=False)
+    assert state["model_config"]["moe"] is False
+    assert not any(k.startswith("actor.experts") for k in state["model"])
+    assert not (tmp_path / "tiny" / "teacher_last.pt").exists()

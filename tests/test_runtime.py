@@ -84,9 +84,18 @@ def test_zero_action_policy_falls():
 
 
 def test_tracking_failure_is_detected_before_a_fall():
-    ep = gmt_sim(lambda obs, t: np.zeros(23), motion=standing_motion(jump_at=0.4)).run()
+    from gmt_play.metrics import FailureRule
+
+    world = FailureRule(key_body_frame="global")
+    ep = gmt_sim(lambda obs, t: np.zeros(23), motion=standing_motion(jump_at=0.4), failure=world).run()
     assert ep.failed and ep.reason.startswith("tracking"), ep.reason
     assert len(ep.records) == pytest.approx(0.4 / 0.02 + 1, abs=2)
+    # The default rule measures key bodies as E_mpkpe does (root-relative): a global jump of the
+    # reference is drift, not a tracking failure.
+    ep = gmt_sim(lambda obs, t: np.zeros(23), motion=standing_motion(jump_at=0.4)).run()
+    assert len(ep.records) > 0.4 / 0.02 + 10, ep.reason
+    with pytest.raises(ValueError, match="key_body_frame must be 'local' or 'global'"):
+        FailureRule(key_body_frame="world")
 
 
 def test_random_policy_falls():

@@ -22,15 +22,19 @@ def add_disturbance_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--push", type=float, default=0.0, help="random push speed (m/s) every --push-interval s")
     p.add_argument("--push-interval", type=float, default=3.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--failure-frame", choices=["local", "global"], default="local",
+                   help="tracking failure: mean key-body error > 0.5 m root-relative (as E_mpkpe) or in the world")  # fmt: skip
 
 
 def options_from_args(args, duration: float | None = None):
+    from gmt_play.metrics import FailureRule
     from gmt_play.sim.options import SimOptions
 
     return SimOptions(
         duration=duration, action_delay=args.action_delay, friction=args.friction, mass_delta=args.mass,
         motor_strength=args.motor_strength, random_push=args.push,
         random_push_interval=args.push_interval if args.push > 0 else 0.0, seed=args.seed,
+        failure=FailureRule(key_body_frame=getattr(args, "failure_frame", "local")),
     )  # fmt: skip
 
 

@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from gmt_play import quat
-from gmt_play.metrics import failure_reason
+from gmt_play.metrics import failure_reason, local_key_bodies
 from gmt_play.motion.kinematics import lowest_geom_z
 from gmt_play.obs.context import ObsContext, Reference
 from gmt_play.obs.spec import ObsBuilder
@@ -316,7 +316,12 @@ class Simulator:
             return f"diverged: velocity above {o.max_qvel:g}"
         if not np.isfinite(rec.action).all():
             return "diverged: policy output is NaN or inf"
-        key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
+        if o.failure.key_body_frame == "local":
+            robot = local_key_bodies(rec.key_body, d.qpos[:3], d.qpos[3:7])
+            ref = local_key_bodies(rec.ref_key_body, rec.ref_root_pos, rec.ref_root_quat)
+            key_err = float(_row_norms(robot - ref).mean())
+        else:
+            key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
         torso_quat = d.xquat[self._torso]
         rule = o.failure if o.check_tracking else type(o.failure)(max_key_body_error=np.inf)
         return failure_reason(float(d.qpos[2]), torso_quat, key_err, rule)

@@ -29,12 +29,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", default=None, help="run config (TOML/JSON); see training/configs/")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint instead of resuming")
     t.add_argument("--iterations", type=int, default=None, help="stop after this many iterations (this sitting)")
+    t.add_argument("--no-moe", action="store_true", help="an MLP of matching parameter count instead of the MoE")
     t.set_defaults(func=_teacher)
     s = sub.add_parser("student", help="DAgger student distilled from a teacher checkpoint")
     s.add_argument("--teacher", required=True, help="teacher checkpoint (runs/<name>/teacher_last.pt)")
     s.add_argument("--config", default=None)
     s.add_argument("--fresh", action="store_true")
     s.add_argument("--iterations", type=int, default=None)
+    s.add_argument("--no-moe", action="store_true", help="an MLP student of matching parameter count")
     s.set_defaults(func=_student)
     ab = sub.add_parser("ablate", help="a small version of the paper's ablation table at an equal budget")
     ab.add_argument("--config", default=None, help="base run config")
@@ -62,11 +64,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _teacher(args) -> int:
+def _load(args):
+    """The run config, with --no-moe applied (its own run folder: the checkpoints differ in shape)."""
+    from dataclasses import replace
+
     from gmt_train.run_config import load_run_config
-    from gmt_train.train import train_teacher
 
     cfg = load_run_config(args.config)
+    if getattr(args, "no_moe", False):
+        cfg = replace(cfg, name=f"{cfg.name}_no_moe", net=replace(cfg.net, moe=False))
+    return cfg
+
+
+def _teacher(args) -> int:
+    from gmt_train.train import train_teacher
+
+    cfg = _load(args)
     print(
         f"gmt-train teacher: run {cfg.run_dir}, {cfg.env.num_envs} envs, {cfg.total_samples / 1e6:.1f}M samples",
         flush=True,
@@ -80,9 +93,8 @@ def _student(args) -> int:
     from pathlib import Path
 
     from gmt_train.distill import train_student
-    from gmt_train.run_config import load_run_config
 
-    cfg = load_run_config(args.config)
+    cfg = _load(args)
     result = train_student(cfg, Path(args.teacher), resume=not args.fresh, max_iterations=args.iterations)
     print(
         f"done: {result['iterations']} iterations, imitation loss {result['losses'][-1] if result['losses'] else float('nan'):.4f}"
