@@ -164,3 +164,21 @@ def test_no_moe_flag_trains_an_mlp_in_its_own_run_folder(tmp_path):
     assert state["model_config"]["moe"] is False
     assert not any(k.startswith("actor.experts") for k in state["model"])
     assert not (tmp_path / "tiny" / "teacher_last.pt").exists()
+
+
+def test_max_std_projects_the_action_std_and_lets_it_shrink():
+    from gmt_train.ppo import PPO, ActorCritic, PPOConfig
+
+    mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,), init_std=0.8)
+    algo = PPO(ActorCritic(mc, mc), PPOConfig(max_std=0.5, minibatches=1, epochs=1))
+    algo.project_std()
+    assert torch.allclose(algo.model.actor.log_std.exp(), torch.full((23,), 0.5))
+    n = 64
+    obs = torch.randn(n, mc.obs_dim)
+    with torch.no_grad():
+        d, _ = algo.model.dist(obs)
+    actions = d.mean.clone()  # the rollout took the mean: a narrower Gaussian is more likely
+    batch = {"obs": obs, "critic_obs": obs, "actions": actions, "logp": d.log_prob(actions).sum(-1), "mu": d.mean,
+             "std": d.stddev, "adv": torch.ones(n), "values": torch.zeros(n), "returns": torch.zeros(n)}  # fmt: skip
+    algo.update(batch)
+    assert (algo.model.actor.log_std.exp() < 0.5).all()

@@ -8,6 +8,7 @@ classes have no place for either.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import torch
@@ -30,6 +31,7 @@ class PPOConfig:
     lr: float = 1e-3
     desired_kl: float = 0.01
     max_grad_norm: float = 1.0
+    max_std: float | None = None  # project the action std below this after every step (None: free)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -56,6 +58,14 @@ class PPO:
         self.model, self.cfg = model, cfg
         self.lr = cfg.lr
         self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+
+    @torch.no_grad()
+    def project_std(self) -> None:
+        """Projected gradient step on the action std: gradients still flow (it can shrink freely),
+        only values above `max_std` are pulled back — unlike clamping inside the distribution,
+        which would freeze a std stuck above the cap."""
+        if self.cfg.max_std is not None:
+            self.model.actor.log_std.clamp_(max=math.log(self.cfg.max_std))
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, critic_obs: torch.Tensor):
@@ -106,6 +116,7 @@ class PPO:
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.model.parameters(), c.max_grad_norm)
                 self.opt.step()
+                self.project_std()
                 stats["loss/surrogate"] += surrogate.item()
                 stats["loss/value"] += value_loss.item()
                 stats["loss/entropy"] += entropy.item()

@@ -88,6 +88,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         env.sampler.c[:] = state["sampler_c"] if len(state["sampler_c"]) == env.sampler.num_subclips else env.sampler.c
         if not quiet:
             print(f"resumed {ckpt} at iteration {it}, {samples / 1e6:.2f}M samples", flush=True)
+    algo.project_std()  # a cap set on a resumed run applies from its first rollout
     log = RunLog(run, cfg.total_samples, samples)
     n, T = env.num_envs, cfg.ppo.steps_per_env
     ep_ret = np.zeros(n)
