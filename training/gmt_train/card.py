@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import platform
 from pathlib import Path
 
@@ -17,6 +18,8 @@ GOALS = {"E_mpjpe": 0.10, "E_mpkpe": 60.0}  # the default policy's goals on its 
 def run_summary(progress_csv: Path) -> dict:
     """Samples, iterations and summed iteration wall time (collect + update) of one run's CSV."""
     rows = list(csv.DictReader(open(progress_csv)))
+    # A run resumed from a checkpoint repeats the iterations logged after it: keep the last of each.
+    rows = list({r["samples"]: r for r in rows}.values())
     if not rows:
         raise ValueError(f"{progress_csv}: no rows")
 
@@ -142,7 +145,7 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         "|---|---|---|---|",
         f"| teacher (PPO, privileged) | {teacher['samples'] / 1e6:.2f} M | {teacher['iterations']} | {_fmt_time(teacher['wall_s'])} |",
         f"| student (DAgger) | {student['samples'] / 1e6:.2f} M | {student['iterations']} | {_fmt_time(student['wall_s'])} |",
-        f"\nHardware: {platform.processor() or platform.machine()} CPU, 2 cores, no GPU (the development machine, "
+        f"\nHardware: {_cpu_name()}, {os.cpu_count()} cores, {_gpu()} (the development machine, "
         "shared with other work part of the time). Curves: `gmt-train plot " + str(run_dir) + "`.\n",
         "## Sim-to-sim evaluation\n",
         f"`gmt-play eval` on the built-in 23-DoF model, physics {physics_hz:.0f} Hz, nominal dynamics "
@@ -164,6 +167,22 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
     out = Path(out)
     out.write_text("\n".join(parts) + "\n")
     return out
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _gpu() -> str:
+    import torch
+
+    return f"GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else "no GPU"
 
 
 def _categories(data: list[str]) -> dict[str, str]:
