@@ -45,12 +45,18 @@ def _clip_split(clip: dict, holdout: set[str], train_names: set[str]) -> str:
     return "training" if name in train_names else "not in the data"
 
 
-def metrics_rows(report: dict, holdout: set[str], train_names: set[str]) -> list[dict]:
+def metrics_rows(report: dict, holdout: set[str], train_names: set[str], world: dict | None = None) -> list[dict]:
+    """Default-setting clips; `world`: the same eval under the world-frame failure rule (its
+    completion is added as `world_completion`)."""
+    world_by = {c["motion"]: c for c in (world or {}).get("clips", []) if c.get("setting", "default") == "default"}
     rows = []
     for c in report["clips"]:
         if c.get("setting", "default") != "default":
             continue
-        rows.append({**c, "split": _clip_split(c, holdout, train_names)})
+        row = {**c, "split": _clip_split(c, holdout, train_names)}
+        if c["motion"] in world_by:
+            row["world_completion"] = world_by[c["motion"]].get("completion", 0.0)
+        rows.append(row)
     return rows
 
 
@@ -59,19 +65,37 @@ def _mean(rows: list[dict], key: str) -> float:
     return float(np.nanmean(vals)) if vals else float("nan")
 
 
+def _pct(v) -> str:
+    return "—" if v is None or not np.isfinite(v) else f"{v:.0%}"
+
+
 def metrics_table(rows: list[dict]) -> str:
-    lines = ["| clip | split | completed | completion | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| clip | split | completed | completion | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | global MPKPE (mm) | completion, world-frame rule |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         done = "yes" if r.get("success") else f"no ({r.get('reason')})"
         lines.append(f"| {r['motion']} | {r['split']} | {done} | {r.get('completion', 0):.0%} | {r.get('E_mpkpe', np.nan):.1f} | "
-                     f"{r.get('E_mpjpe', np.nan):.3f} | {r.get('E_vel', np.nan):.3f} | {r.get('E_yaw_vel', np.nan):.3f} |")  # fmt: skip
+                     f"{r.get('E_mpjpe', np.nan):.3f} | {r.get('E_vel', np.nan):.3f} | {r.get('E_yaw_vel', np.nan):.3f} | "
+                     f"{r.get('global_mpkpe', np.nan):.0f} | {_pct(r.get('world_completion'))} |")  # fmt: skip
     for split in ("training", "held out"):
         sel = [r for r in rows if r["split"] == split]
         if sel:
             ok = sum(bool(r.get("success")) for r in sel)
             lines.append(f"| **mean, {split}** | | {ok}/{len(sel)} | {_mean(sel, 'completion'):.0%} | {_mean(sel, 'E_mpkpe'):.1f} | "
-                         f"{_mean(sel, 'E_mpjpe'):.3f} | {_mean(sel, 'E_vel'):.3f} | {_mean(sel, 'E_yaw_vel'):.3f} |")  # fmt: skip
+                         f"{_mean(sel, 'E_mpjpe'):.3f} | {_mean(sel, 'E_vel'):.3f} | {_mean(sel, 'E_yaw_vel'):.3f} | "
+                         f"{_mean(sel, 'global_mpkpe'):.0f} | {_pct(_mean(sel, 'world_completion'))} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def robustness_table(report: dict) -> str:
+    """One row per swept setting of the eval (`--sweep`), over every clip of the sweep."""
+    settings = {k: v for k, v in report.get("settings", {}).items() if k != "default"}
+    if not settings:
+        return "No robustness sweep in this report."
+    lines = ["| setting | clips | completed | completion | E_mpkpe (mm) | E_mpjpe (rad) |", "|---|---|---|---|---|---|"]
+    for name, a in settings.items():
+        lines.append(f"| {name} | {a['clips']} | {a.get('success', 0):.0%} | {a.get('completion', 0):.0%} | "
+                     f"{a.get('E_mpkpe', np.nan):.1f} | {a.get('E_mpjpe', np.nan):.3f} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -80,9 +104,16 @@ def goals_lines(rows: list[dict], shipped: set[str]) -> list[str]:
     ship = [r for r in rows if r["motion"] in shipped]
     ok = sum(bool(r.get("success")) for r in ship)
     out = [f"- every shipped motion completed: {ok}/{len(ship)} — {'met' if ship and ok == len(ship) else 'NOT met'}"]
+    if ship and all("world_completion" in r for r in ship):
+        w = sum(r["world_completion"] >= 1.0 for r in ship)
+        out[0] += f" (under the world-frame rule: {w}/{len(ship)})"
     for k, bound in GOALS.items():
         v = _mean(train, k)
-        out.append(f"- mean {k} over the training clips ≤ {bound:g}: {v:.3f} — {'met' if v <= bound else 'NOT met'}")
+        unit = "mm" if k == "E_mpkpe" else "rad"
+        shown = f"{v:.1f}" if k == "E_mpkpe" else f"{v:.3f}"
+        out.append(
+            f"- mean {k} over the training clips ≤ {bound:g} {unit}: {shown} — {'met' if v <= bound else 'NOT met'}"
+        )
     return out
 
 
@@ -101,7 +132,7 @@ def gating_table(rows: list[dict]) -> str:
 
 
 def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes: Path | None = None,
-               shipped_category: str = "shipped") -> Path:  # fmt: skip
+               shipped_category: str = "shipped", world_report: Path | None = None) -> Path:  # fmt: skip
     from gmt_train.run_config import load_run_config
     from gmt_train.train import split_data
 
@@ -111,7 +142,8 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
     train, held = split_data(cfg)
     report = json.loads(Path(report_path).read_text())
     holdout = {m.name for m in held}
-    rows = metrics_rows(report, holdout, {m.name for m in train})
+    world = json.loads(Path(world_report).read_text()) if world_report else None
+    rows = metrics_rows(report, holdout, {m.name for m in train}, world)
     categories = _categories(cfg.data)
     shipped = {n for n, c in categories.items() if c == shipped_category}
     teacher = run_summary(run_dir / "progress.csv")
@@ -150,10 +182,15 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         "## Sim-to-sim evaluation\n",
         f"`gmt-play eval` on the built-in 23-DoF model, physics {physics_hz:.0f} Hz, nominal dynamics "
         f"(friction {opts.get('friction') or 'default'}, no pushes, no delay), every clip from its first frame, "
-        f"deterministic actions. Report: `{report_path}`.\n",
+        f"deterministic actions. A clip fails on a fall or when the mean key-body error passes 0.5 m, measured "
+        "root-relative as E_mpkpe is; the last column reruns the clips with that error measured in the world "
+        "(`--failure-frame global`), which also fails a robot that drifts away from the reference's path. "
+        f"Report: `{report_path}`" + (f", world-frame rule: `{world_report}`" if world_report else "") + ".\n",
         metrics_table(rows),
         "\nGoals:\n",
         "\n".join(goals_lines(rows, shipped)),
+        "\n### Robustness (same clips, one disturbance at a time)\n",
+        robustness_table(report),
         "\n## Gating behaviour\n",
         gating_table(rows),
         "\n## Known failure modes\n",
@@ -200,6 +237,7 @@ def _categories(data: list[str]) -> dict[str, str]:
 
 
 def main(args) -> int:
-    out = write_card(Path(args.run), Path(args.report), Path(args.policy), Path(args.out), args.notes)
+    out = write_card(Path(args.run), Path(args.report), Path(args.policy), Path(args.out), args.notes,
+                     world_report=Path(args.world_report) if args.world_report else None)  # fmt: skip
     print(f"wrote {out}")
     return 0

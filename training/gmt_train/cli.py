@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     mc.add_argument("--policy", required=True, help="the exported ONNX the card describes")
     mc.add_argument("--out", required=True, help="where to write the card (policies/<name>.md)")
     mc.add_argument("--notes", default=None, help="markdown appended under 'Known failure modes'")
+    mc.add_argument("--world-report", default=None, help="the same eval with --failure-frame global (optional)")
     mc.set_defaults(func=lambda a: __import__("gmt_train.card", fromlist=["main"]).main(a))
     e = sub.add_parser("export", help="student checkpoint -> ONNX with gmt-play metadata (actions, gating)")
     e.add_argument("checkpoint")

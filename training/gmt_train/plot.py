@@ -23,7 +23,16 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
         pts = [(xi, float(r[key])) for xi, r in zip(x, rows) if r.get(key) not in (None, "")]
         return [p[0] for p in pts], [p[1] for p in pts]
 
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    if "loss/imitation" in rows[0]:
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+        axes[0].plot(*series("loss/imitation"), lw=1)
+        axes[0].set_yscale("log")
+        axes[0].set_title("DAgger imitation loss (L2 to the teacher)")
+        axes[1].plot(*series("episode/fall_rate"), lw=1)
+        axes[1].set_title("falls per step (the student drives)")
+        _eval_panel(axes[2], series)
+        return _save(fig, axes, run_dir, out, plt)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7))
     ax = axes[0, 0]
     ax.plot(*series("episode/return"), label="episode return")
     ax2 = ax.twinx()
@@ -37,20 +46,42 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
             ax.plot(*series(k), label=k[8:], lw=1)
     ax.set_title("reward terms (mean per step)")
     ax.legend(fontsize=7, ncol=2)
-    ax = axes[1, 0]
+    ax = axes[0, 2]
     for k in ("loss/value", "loss/surrogate", "kl"):
         if k in rows[-1]:
             ax.plot(*series(k), label=k, lw=1)
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.set_title("learner")
     ax.legend(fontsize=8)
-    ax = axes[1, 1]
+    ax = axes[1, 0]
     ax.plot(*series("time/update_share"), label="update share of wall time")
     for k in ("/episode/fall_rate", "/episode/tracking_fail_rate"):
         if k in rows[-1]:
             ax.plot(*series(k), label=k[9:], lw=1)
     ax.set_title("time split and terminations")
     ax.legend(fontsize=8)
+    _eval_panel(axes[1, 1], series)
+    ax = axes[1, 2]
+    ax.plot(*series("lr"), lw=1)
+    ax.set_yscale("log")
+    ax.set_title("adaptive learning rate")
+    return _save(fig, axes, run_dir, out, plt)
+
+
+def _eval_panel(ax, series) -> None:
+    """Held-out clips, evaluated from their first frame every `eval_every` iterations."""
+    ax.plot(*series("eval/E_mpkpe"), "o-", ms=3, label="E_mpkpe (mm)")
+    ax.set_ylabel("E_mpkpe (mm)")
+    ax2 = ax.twinx()
+    ax2.plot(*series("eval/completion"), "s-", ms=3, color="tab:green", label="completion")
+    ax2.plot(*series("eval/E_mpjpe"), "^-", ms=3, color="tab:red", label="E_mpjpe (rad)")
+    ax2.set_ylim(0, 1.05)
+    ax.set_title("held-out clips")
+    ax.legend(loc="upper left", fontsize=8)
+    ax2.legend(loc="lower right", fontsize=8)
+
+
+def _save(fig, axes, run_dir: Path, out, plt) -> Path:
     for a in axes.flat:
         a.set_xlabel("samples (M)")
     fig.suptitle(f"gmt-train: {run_dir.name}")
