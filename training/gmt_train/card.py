@@ -26,9 +26,12 @@ def run_summary(progress_csv: Path) -> dict:
     def col(k: str) -> np.ndarray:
         return np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
 
-    wall = np.nansum(col("time/collect_s")) + np.nansum(col("time/update_s")) if "time/collect_s" in rows[0] else np.nan
-    if "time/iteration_s" in rows[0]:
+    if "time/iteration_s" in rows[0]:  # student logs
         wall = np.nansum(col("time/iteration_s"))
+    elif "time/collect_s" in rows[0]:  # teacher logs
+        wall = np.nansum(col("time/collect_s")) + np.nansum(col("time/update_s"))
+    else:
+        wall = np.nan
     return {"samples": int(float(rows[-1]["samples"])), "iterations": len(rows), "wall_s": float(wall)}
 
 
