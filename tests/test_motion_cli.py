@@ -79,11 +79,11 @@ def test_info_csv_needs_fps(cli, tmp_path):
 
 
 def test_info_refuses_a_malicious_pickle(cli, tmp_path):
-    from test_motion_io import _Evil
+    from hostile_pickles import Evil
 
     marker = tmp_path / "pwned"
     path = tmp_path / "evil.pkl"
-    path.write_bytes(pickle.dumps({**gmt_dict(), "fps": _Evil(marker)}))
+    path.write_bytes(pickle.dumps({**gmt_dict(), "fps": Evil(marker)}))
     rc, _, err = cli("motion", "info", path)
     assert rc == 2 and "refused" in err and not marker.exists()
 

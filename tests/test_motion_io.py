@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile_pickles import Evil, EvilOpen
 
 from gmt_play import quat
 from gmt_play.motion.dataset import DatasetEntry, load_dataset, load_dataset_motions
@@ -218,23 +219,7 @@ def test_mjlab_layout_detected_in_a_misnamed_file(tmp_path):
 # -- the restricted unpickler -------------------------------------------------------------------
 
 
-class _Evil:
-    def __init__(self, marker: Path):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (os.system, (f"touch {self.marker}",))
-
-
-class _EvilOpen:
-    def __init__(self, marker: Path):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
-@pytest.mark.parametrize("make", [_Evil, _EvilOpen])
+@pytest.mark.parametrize("make", [Evil, EvilOpen])
 @pytest.mark.parametrize("name", ["evil.pkl", "evil.npz", "evil.csv"])
 def test_malicious_pickle_is_refused_and_does_not_run(tmp_path, make, name):
     marker = tmp_path / "pwned"

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import shared_path
+from hostile_pickles import Evil, EvilOpen
 
 from gmt_play import quat
 from gmt_play.motion.errors import MotionFormatError
@@ -81,25 +80,7 @@ def test_mdm_bad_sample_and_load_human():
         load_human(path, unit="cm")
 
 
-class _Evil:
-    """Pickles as a call to os.system: what a hostile upload would carry."""
-
-    def __init__(self, marker: Path):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (os.system, (f"touch {self.marker}",))
-
-
-class _EvilOpen:
-    def __init__(self, marker: Path):
-        self.marker = marker
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
-@pytest.mark.parametrize("payload", [_Evil, _EvilOpen])
+@pytest.mark.parametrize("payload", [Evil, EvilOpen])
 def test_malicious_npy_is_refused_and_runs_nothing(tmp_path, payload):
     marker = tmp_path / "pwned"
     path = tmp_path / "results.npy"
