@@ -113,9 +113,10 @@ def test_ablation_script_runs_every_variant(tmp_path):
         "no_moe_no_adaptive",
         "next_frame_only",
         "window_no_next",
+        "plain_ppo",
     }
     rows = run(base, 32 * 16 * 2)
-    assert len(rows) == 6 and all(np.isfinite(r["E_mpjpe"]) for r in rows)
+    assert len(rows) == 7 and all(np.isfinite(r["E_mpjpe"]) for r in rows)
     assert "| no_moe |" in table(rows, 1024, 7)
 
 

@@ -2,14 +2,14 @@
 
 Variants (configuration only, no code forks): full (MoE + Adaptive Sampling + next frame and 2 s
 window), w/o MoE, w/o Adaptive Sampling, w/o both, next frame only, 2 s window without the next
-frame. Each teacher is trained for `--samples` from the same seed on the same data, then evaluated
+frame, and the plain-PPO baseline the issue calibrates against (MLP, uniform sampling, next frame
+only). Each teacher is trained for `--samples` from the same seed on the same data, then evaluated
 on every training clip from its first frame with the runtime's metrics.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -17,7 +17,7 @@ from gmt_train.run_config import RunConfig, load_run_config
 
 PAPER = {  # AMASS-test E_mpkpe (mm) from the paper, for orientation only
     "full": 42.07, "no_moe": 42.53, "no_adaptive": 43.54, "no_moe_no_adaptive": 44.34,
-    "next_frame_only": 46.02, "window_no_next": 49.52,
+    "next_frame_only": 46.02, "window_no_next": 49.52, "plain_ppo": None,
 }  # fmt: skip
 
 
@@ -31,10 +31,15 @@ def variants(base: RunConfig) -> dict[str, RunConfig]:
         "no_moe_no_adaptive": replace(base, net=replace(net, moe=False), env=no_as),
         "next_frame_only": replace(base, env=replace(env, obs=replace(env.obs, window_steps=0))),
         "window_no_next": replace(base, env=replace(env, obs=replace(env.obs, next_frame=False))),
+        # The baseline the paper's method has to beat at an equal budget: none of its three parts.
+        "plain_ppo": replace(
+            base, net=replace(net, moe=False), env=replace(no_as, obs=replace(env.obs, window_steps=0))
+        ),
     }
 
 
 def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[dict]:
+    from gmt_train.card import run_summary
     from gmt_train.evaluate import evaluate
     from gmt_train.train import split_data, train_teacher
 
@@ -43,9 +48,10 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         if only and name not in only:
             continue
         cfg = replace(cfg, name=f"{base.name}_ablate_{name}", total_samples=samples, eval_every=0)
-        t = time.time()
-        out = train_teacher(cfg, resume=True, quiet=True)
-        wall = time.time() - t
+        print(f"== ablation variant {name}: {samples / 1e6:.2f}M samples -> {cfg.run_dir}", flush=True)
+        out = train_teacher(cfg, resume=True)  # resumes a variant cut short in an earlier sitting
+        # Iteration time summed over every sitting of this variant, not just this call's.
+        wall = run_summary(cfg.run_dir / "progress.csv")["wall_s"]
         import torch
 
         state = torch.load(cfg.run_dir / "teacher_last.pt", map_location="cpu", weights_only=False)
@@ -57,19 +63,25 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         model.load_state_dict(state["model"])
         train, _ = split_data(cfg)
         ev = evaluate(lambda x, m=model: m.actor(m.actor_norm(x))[0], train, cfg.env, "teacher", cfg.eval_seconds)
-        rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, **ev["aggregate"],
+        rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, "params": n_params(model), **ev["aggregate"],
                      "paper_E_mpkpe": PAPER[name]})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
 
+def n_params(model) -> int:
+    return sum(p.numel() for p in model.actor.parameters())
+
+
 def table(rows: list[dict], samples: int, clips: int) -> str:
     lines = [f"Ablation at {samples / 1e6:.2f}M samples per variant, {clips} training clips, evaluated from each clip's start",
-             "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | paper E_mpkpe (AMASS-test) |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | actor params | "
+             "wall (min) | paper E_mpkpe (AMASS-test) |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
+        paper = "—" if r["paper_E_mpkpe"] is None else f"{r['paper_E_mpkpe']:.2f}"
         lines.append(f"| {r['variant']} | {r['E_mpkpe']:.1f} | {r['E_mpjpe']:.4f} | {r['E_vel']:.3f} | {r['E_yaw_vel']:.3f} | "
-                     f"{r['completion']:.0%} | {r['paper_E_mpkpe']:.2f} |")  # fmt: skip
+                     f"{r['completion']:.0%} | {r['params']:,} | {r['wall_s'] / 60:.1f} | {paper} |")  # fmt: skip
     return "\n".join(lines)
 
 
