@@ -88,6 +88,27 @@ def test_student_loss_falls_and_export_parity(trained, tmp_path):
     assert teacher.spec.name == "gmt-play-teacher"
 
 
+def test_critic_reads_the_window_latent_unless_switched_off():
+    """The issue's "critic on the same input": by default the critic's value moves with the future
+    window; `critic_window = false` (the default run's setting) makes it blind to the window."""
+    from gmt_train.models import FRAME, Critic
+    from gmt_train.run_config import load_run_config
+    from gmt_train.train import model_config
+
+    torch.manual_seed(0)
+    for on in (True, False):
+        cfg = load_run_config(None, {"net": {"critic_window": on}})
+        mc = model_config(cfg, "teacher", 159 + FRAME * (1 + len(cfg.env.obs.window_offsets())))
+        assert mc.critic_window is on
+        critic = Critic(mc)
+        obs = torch.randn(4, mc.obs_dim)
+        moved = obs.clone()
+        moved[:, mc.base_dim + FRAME :] += 1.0  # only the window changes
+        changed = not torch.allclose(critic(obs), critic(moved))
+        assert changed is on
+    assert load_run_config("training/configs/teacher_default.toml").net.critic_window is False
+
+
 def test_gating_sums_to_one_and_no_moe_matches_parameter_count():
     cfg = ModelConfig(base_dim=74 + 85, experts=4)
     actor = MoEActor(cfg)

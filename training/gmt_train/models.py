@@ -29,7 +29,7 @@ class ModelConfig:
     gate_hidden: tuple[int, ...] = (32,)
     critic_hidden: tuple[int, ...] = (256, 128)
     conv_channels: int = 32
-    critic_window: bool = False  # the critic reads [base, g_t] only: it has the privileged state already
+    critic_window: bool = True  # False: the critic reads [base, g_t] only (it has the privileged state)
     num_actions: int = 23
     init_std: float = 0.8
 

@@ -26,6 +26,9 @@ class NetConfig:
     critic_hidden: tuple[int, ...] = (256, 128)
     latent: int = 128
     conv_channels: int = 32
+    # The "critic on the same input": the critic has its own encoder over the window.
+    # Runs started before this option existed (the default run) set it false to keep resuming.
+    critic_window: bool = True
 
 
 @dataclass

@@ -56,7 +56,7 @@ def model_config(cfg: RunConfig, group: str, obs_dim: int) -> ModelConfig:
     n = cfg.net
     return ModelConfig(base_dim=base, next_frame=o.next_frame, window=window, latent=n.latent, experts=n.experts,
                        moe=n.moe, hidden=n.hidden, gate_hidden=n.gate_hidden, critic_hidden=n.critic_hidden,
-                       conv_channels=n.conv_channels)  # fmt: skip
+                       conv_channels=n.conv_channels, critic_window=n.critic_window)  # fmt: skip
 
 
 def save(path: Path, **state) -> None:
