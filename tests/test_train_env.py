@@ -82,6 +82,33 @@ def test_tracking_rewards_are_one_for_perfect_tracking():
     assert np.all(worse["foot_slip"] < 0) and np.all(worse["action_rate"] < 0)
 
 
+def test_joint_limit_penalty_counts_only_what_lies_beyond_the_soft_limits():
+    cfg = RewardConfig(w_joint_limit=-10.0)
+    n = 3
+    limits = np.tile([[-0.2, 0.2]], (23, 1))
+    q = np.zeros((n, 23))
+    q[1, 5] = 0.25  # 0.05 rad past the upper soft limit
+    q[2, 0], q[2, 7] = -0.3, 0.1  # 0.1 rad below the lower one; one joint inside
+    rq = np.tile([1.0, 0, 0, 0], (n, 1))
+    args = dict(qd=np.zeros((n, 23)), ref_q=q, ref_qd=np.zeros((n, 23)), root_quat=rq, ref_root_quat=rq,
+                height=np.ones(n), ref_height=np.ones(n), lin_vel=np.zeros((n, 3)), ref_lin_vel=np.zeros((n, 3)),
+                key_sq_err=np.zeros(n), foot_speed=np.zeros((n, 2)), contact=np.zeros((n, 2), bool),
+                qdd=np.zeros((n, 23)), action=np.zeros((n, 23)), prev_action=np.zeros((n, 23)))  # fmt: skip
+    _, terms = compute_rewards(cfg, q=q, q_soft_limits=limits, **args)
+    np.testing.assert_allclose(terms["joint_limit"], [0.0, -0.5, -1.0])
+    _, off = compute_rewards(RewardConfig(w_joint_limit=0.0), q=q, q_soft_limits=limits, **args)
+    assert "joint_limit" not in off  # the paper's table exactly
+
+
+def test_env_soft_limits_shrink_the_model_range_about_its_middle(motions):
+    env = TrackingEnv(motions, EnvConfig(num_envs=2, threads=1))
+    width = env.jrange[:, 1] - env.jrange[:, 0]
+    np.testing.assert_allclose(env.soft_jrange[:, 1] - env.soft_jrange[:, 0], 0.9 * width)
+    np.testing.assert_allclose(env.soft_jrange.mean(axis=1), env.jrange.mean(axis=1))
+    env.step(torch.zeros(2, 23))
+    assert "joint_limit" in env.episode_sums
+
+
 def test_terminations(motions):
     env = TrackingEnv(motions, quiet(6, episode_s=0.2))
     # fall: the pelvis dropped below 0.3 m

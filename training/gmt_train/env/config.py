@@ -43,6 +43,10 @@ class RewardConfig:
     w_joint_vel_pen: float = -1e-4
     w_joint_acc: float = -2.5e-7
     w_action_rate: float = -0.01
+    # Not in the paper's table (0 turns it off): rad beyond the soft limits, the joint range shrunk
+    # about its middle to `joint_limit_soft` of its width (mjlab's weight and factor).
+    w_joint_limit: float = -10.0
+    joint_limit_soft: float = 0.9
 
 
 @dataclass

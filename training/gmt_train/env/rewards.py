@@ -1,4 +1,8 @@
-"""The paper's reward terms as one vectorised function; returns the total and each weighted term."""
+"""The paper's reward terms as one vectorised function; returns the total and each weighted term.
+
+One term beyond the paper's table: a joint-limit penalty (mjlab's and legged_gym's), because without
+it the policy learned to stand on a foot's edge with the ankle roll pressed past its limit — the limit
+constraint is stiffer than the ankle's PD loop (see training/runs/default/README.md)."""
 
 from __future__ import annotations
 
@@ -9,7 +13,8 @@ from gmt_train.env.config import RewardConfig
 
 
 def compute_rewards(cfg: RewardConfig, *, q, qd, ref_q, ref_qd, root_quat, ref_root_quat, height, ref_height,
-                    lin_vel, ref_lin_vel, key_sq_err, foot_speed, contact, qdd, action, prev_action):  # fmt: skip
+                    lin_vel, ref_lin_vel, key_sq_err, foot_speed, contact, qdd, action, prev_action,
+                    q_soft_limits: np.ndarray | None = None):  # fmt: skip
     """Tracking terms are exp(-k·err²) (1 for perfect tracking); penalties are negative weights."""
     r, p, _ = quat.to_euler_xyz(root_quat)
     rr, rp, _ = quat.to_euler_xyz(np.asarray(ref_root_quat, dtype=np.float64))
@@ -28,5 +33,8 @@ def compute_rewards(cfg: RewardConfig, *, q, qd, ref_q, ref_qd, root_quat, ref_r
         "joint_acc": cfg.w_joint_acc * (qdd**2).sum(axis=1),
         "action_rate": cfg.w_action_rate * ((action - prev_action) ** 2).sum(axis=1),
     }
+    if q_soft_limits is not None and cfg.w_joint_limit:
+        lo, hi = q_soft_limits[:, 0], q_soft_limits[:, 1]
+        terms["joint_limit"] = cfg.w_joint_limit * (np.clip(lo - q, 0, None) + np.clip(q - hi, 0, None)).sum(axis=1)
     total = sum(terms.values())
     return total, terms

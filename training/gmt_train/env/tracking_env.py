@@ -61,6 +61,9 @@ class TrackingEnv(_VecEnvBase):
         self.action_scale, self.action_clip = 0.5, 10.0
         self.qadr, self.vadr = self.robot.qpos_adr, self.robot.dof_adr
         self.jrange = self.robot.joint_ranges
+        mid, half = self.jrange.mean(axis=1), 0.5 * (self.jrange[:, 1] - self.jrange[:, 0])
+        soft = c.rewards.joint_limit_soft * half
+        self.soft_jrange = np.stack([mid - soft, mid + soft], axis=1)
         self.sens = self.pool.sensor_slices()
         self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
         self.nq, self.nv = m.nq, m.nv
@@ -246,6 +249,7 @@ class TrackingEnv(_VecEnvBase):
             height=self.qpos[:, 2], ref_height=ref.root_pos[:, 2], lin_vel=self.qvel[:, :3], ref_lin_vel=ref.root_lin_vel,
             key_sq_err=(key_err**2).mean(axis=1), foot_speed=np.linalg.norm(foot_vel[..., :2], axis=-1), contact=contact,
             qdd=(qd - self.prev_qd) / c.control_dt, action=self.last_action, prev_action=self.prev_action,
+            q_soft_limits=self.soft_jrange,
         )  # fmt: skip
         torso_up = quat.rotate(self.sensor("torso_quat"), np.broadcast_to([0.0, 0.0, 1.0], (self.num_envs, 3)))
         fell = (self.qpos[:, 2] < c.fall_height) | (torso_up[:, 2] < np.cos(np.deg2rad(c.fall_tilt_deg)))
