@@ -171,6 +171,20 @@ def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     teacher_rows = list(csv.DictReader(open(cfg.run_dir / "progress.csv")))
     assert f"{int(teacher_rows[-1]['samples']) / 1e6:.2f} M" in card
     assert "every shipped motion completed" in card and "arms lag on fast waves" in card
+    assert "Labels: the teacher at" in card
+
+    # The teacher trains on after the distillation: its later iterations must not reach the card.
+    import shutil
+
+    run2 = tmp_path / "run2"
+    shutil.copytree(cfg.run_dir, run2)
+    distilled_at = int(teacher_rows[-1]["samples"])
+    assert json.loads((run2 / "student" / "teachers.json").read_text())[-1]["teacher_samples"] == distilled_at
+    with open(run2 / "progress.csv", "a") as f:
+        f.write(f"{3 * distilled_at}" + "," * (len(teacher_rows[0]) - 1) + "\n")
+    card2 = write_card(run2, ev / "report.json", onnx_path, tmp_path / "card2.md").read_text()
+    row = next(line for line in card2.splitlines() if line.startswith("| teacher"))
+    assert f"{distilled_at / 1e6:.2f} M" in row and f"{3 * distilled_at / 1e6:.2f} M" not in row
 
 
 def test_no_moe_flag_trains_an_mlp_in_its_own_run_folder(tmp_path):

@@ -15,11 +15,14 @@ import numpy as np
 GOALS = {"E_mpjpe": 0.10, "E_mpkpe": 60.0}  # the default policy's goals on its training clips
 
 
-def run_summary(progress_csv: Path) -> dict:
-    """Samples, iterations and summed iteration wall time (collect + update) of one run's CSV."""
+def run_summary(progress_csv: Path, upto: int | None = None) -> dict:
+    """Samples, iterations and summed iteration wall time (collect + update) of one run's CSV, up to
+    `upto` samples (the checkpoint a student was distilled from) when given."""
     rows = list(csv.DictReader(open(progress_csv)))
     # A run resumed from a checkpoint repeats the iterations logged after it: keep the last of each.
     rows = list({r["samples"]: r for r in rows}.values())
+    if upto is not None:
+        rows = [r for r in rows if int(float(r["samples"])) <= upto]
     if not rows:
         raise ValueError(f"{progress_csv}: no rows")
 
@@ -33,6 +36,15 @@ def run_summary(progress_csv: Path) -> dict:
     else:
         wall = np.nan
     return {"samples": int(float(rows[-1]["samples"])), "iterations": len(rows), "wall_s": float(wall)}
+
+
+def teacher_lineage(teachers: list[dict]) -> str:
+    """One sentence: which teacher checkpoint(s) labelled the student, from which student sample on."""
+    if not teachers:
+        return "\nThe teacher row counts the whole teacher run (no student/teachers.json)."
+    parts = [f"the teacher at {t['teacher_samples'] / 1e6:.2f} M samples (iteration {t['teacher_iteration']}) "
+             f"from student sample {t['from_student_samples'] / 1e6:.2f} M" for t in teachers]  # fmt: skip
+    return "\nLabels: " + ", then ".join(parts) + "; the teacher row stops at the last of these."
 
 
 def _fmt_time(s: float) -> str:
@@ -149,7 +161,10 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
     rows = metrics_rows(report, holdout, {m.name for m in train}, world)
     categories = _categories(cfg.data)
     shipped = {n for n, c in categories.items() if c == shipped_category}
-    teacher = run_summary(run_dir / "progress.csv")
+    teachers_json = run_dir / "student" / "teachers.json"
+    teachers = json.loads(teachers_json.read_text()) if teachers_json.exists() else []
+    # The teacher as it was when it labelled the student (it may have trained on since).
+    teacher = run_summary(run_dir / "progress.csv", upto=teachers[-1]["teacher_samples"] if teachers else None)
     student = run_summary(run_dir / "student" / "progress.csv")
     env, net = cfg_dict["env"], cfg_dict["net"]
     opts = report["config"].get("options", {})
@@ -180,6 +195,7 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         "|---|---|---|---|",
         f"| teacher (PPO, privileged) | {teacher['samples'] / 1e6:.2f} M | {teacher['iterations']} | {_fmt_time(teacher['wall_s'])} |",
         f"| student (DAgger) | {student['samples'] / 1e6:.2f} M | {student['iterations']} | {_fmt_time(student['wall_s'])} |",
+        teacher_lineage(teachers),
         f"\nHardware: {_cpu_name()}, {os.cpu_count()} cores, {_gpu()} (the development machine, "
         "shared with other work part of the time). Curves: `gmt-train plot " + str(run_dir) + "`.\n",
         "## Sim-to-sim evaluation\n",

@@ -20,6 +20,7 @@ from gmt_train.train import device, learner_threads, model_config, save, split_d
 
 def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig]:
     state = torch.load(path, map_location=device(), weights_only=False)
+    load_teacher.last_meta = {"iteration": int(state.get("iteration", 0)), "samples": int(state.get("samples", 0))}
     mcfg = ModelConfig(**{**state["model_config"], "hidden": tuple(state["model_config"]["hidden"]),
                           "gate_hidden": tuple(state["model_config"]["gate_hidden"]),
                           "critic_hidden": tuple(state["model_config"]["critic_hidden"])})  # fmt: skip
@@ -27,6 +28,20 @@ def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig]:
     model.load_state_dict(state["model"])
     model.eval()
     return model, mcfg
+
+
+def record_teacher(student_dir: Path, teacher_ckpt: Path, meta: dict, student_samples: int, fresh: bool) -> list[dict]:
+    """student/teachers.json: which teacher checkpoint labelled the student from which of its samples
+    on (a resumed student may switch to a newer teacher), so the model card counts the right teacher."""
+    path = student_dir / "teachers.json"
+    rows = [] if fresh or not path.exists() else json.loads(path.read_text())
+    entry = {"from_student_samples": student_samples, "checkpoint": str(teacher_ckpt),
+             "teacher_iteration": meta["iteration"], "teacher_samples": meta["samples"]}  # fmt: skip
+    if not rows or rows[-1]["teacher_samples"] != entry["teacher_samples"]:
+        rows.append(entry)
+        student_dir.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(rows, indent=2) + "\n")
+    return rows
 
 
 class Student(torch.nn.Module):
@@ -59,6 +74,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
         student.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         it, samples = state["iteration"], state["samples"]
+    record_teacher(run / "student", teacher_ckpt, load_teacher.last_meta, samples, fresh=samples == 0)
     log = RunLog(run / "student", cfg.student_samples, samples)
     T, n = cfg.ppo.steps_per_env, env.num_envs
     losses: list[float] = []
