@@ -40,6 +40,7 @@ def variants(base: RunConfig) -> dict[str, RunConfig]:
 
 def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[dict]:
     from gmt_train.card import run_summary
+    from gmt_train.distill import load_teacher
     from gmt_train.evaluate import evaluate
     from gmt_train.train import split_data, train_teacher
 
@@ -52,15 +53,7 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         out = train_teacher(cfg, resume=True)  # resumes a variant cut short in an earlier sitting
         # Iteration time summed over every sitting of this variant, not just this call's.
         wall = run_summary(cfg.run_dir / "progress.csv")["wall_s"]
-        import torch
-
-        state = torch.load(cfg.run_dir / "teacher_last.pt", map_location="cpu", weights_only=False)
-        from gmt_train.export import _model_config
-        from gmt_train.ppo import ActorCritic
-
-        mcfg = _model_config(state["model_config"])
-        model = ActorCritic(mcfg, mcfg)
-        model.load_state_dict(state["model"])
+        model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)
         ev = evaluate(lambda x, m=model: m.actor(m.actor_norm(x))[0], train, cfg.env, "teacher", cfg.eval_seconds)
         rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, "params": n_params(model), **ev["aggregate"],

@@ -18,16 +18,17 @@ from gmt_train.run_config import RunConfig
 from gmt_train.train import device, learner_threads, model_config, save, split_data
 
 
-def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig]:
+def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig, dict]:
+    """The teacher, its model config, and where its run stood (iteration, samples)."""
     state = torch.load(path, map_location=device(), weights_only=False)
-    load_teacher.last_meta = {"iteration": int(state.get("iteration", 0)), "samples": int(state.get("samples", 0))}
+    meta = {"iteration": int(state.get("iteration", 0)), "samples": int(state.get("samples", 0))}
     mcfg = ModelConfig(**{**state["model_config"], "hidden": tuple(state["model_config"]["hidden"]),
                           "gate_hidden": tuple(state["model_config"]["gate_hidden"]),
                           "critic_hidden": tuple(state["model_config"]["critic_hidden"])})  # fmt: skip
     model = ActorCritic(mcfg, mcfg).to(device())
     model.load_state_dict(state["model"])
     model.eval()
-    return model, mcfg
+    return model, mcfg, meta
 
 
 def record_teacher(student_dir: Path, teacher_ckpt: Path, meta: dict, student_samples: int, fresh: bool) -> list[dict]:
@@ -60,7 +61,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
     run = cfg.run_dir
     run.mkdir(parents=True, exist_ok=True)
     (run / "student_config.json").write_text(json.dumps(cfg.to_dict(), indent=2, default=str))
-    teacher, _ = load_teacher(teacher_ckpt)
+    teacher, _, teacher_meta = load_teacher(teacher_ckpt)
     train, held = split_data(cfg)
     env = TrackingEnv(train, cfg.env)
     obs = env.get_observations()
@@ -74,7 +75,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
         student.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         it, samples = state["iteration"], state["samples"]
-    record_teacher(run / "student", teacher_ckpt, load_teacher.last_meta, samples, fresh=samples == 0)
+    record_teacher(run / "student", teacher_ckpt, teacher_meta, samples, fresh=samples == 0)
     log = RunLog(run / "student", cfg.student_samples, samples)
     T, n = cfg.ppo.steps_per_env, env.num_envs
     losses: list[float] = []
