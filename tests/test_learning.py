@@ -218,3 +218,60 @@ def test_max_std_projects_the_action_std_and_lets_it_shrink():
              "std": d.stddev, "adv": torch.ones(n), "values": torch.zeros(n), "returns": torch.zeros(n)}  # fmt: skip
     algo.update(batch)
     assert (algo.model.actor.log_std.exp() < 0.5).all()
+
+
+def test_a_large_critic_gradient_does_not_shrink_the_actors():
+    from gmt_train.ppo import ActorCritic, clip_gradients
+
+    torch.manual_seed(0)
+    mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,))
+    model = ActorCritic(mc, mc)
+    obs = torch.randn(32, mc.obs_dim)
+
+    def backward(return_scale: float) -> None:
+        model.zero_grad()
+        mean, _ = model.actor(obs)
+        value_loss = ((model.value(obs) - return_scale) ** 2).mean()  # unscaled returns: a huge gradient
+        ((mean - 1.0).pow(2).mean() + value_loss).backward()
+
+    backward(1e3)
+    g_actor, g_critic = clip_gradients(model, 1.0, separate=False)
+    assert g_critic > 100 * g_actor
+    joint = torch.cat([p.grad.flatten() for p in model.actor.parameters() if p.grad is not None]).norm()
+    assert joint < g_actor / 50  # the old joint clip: the actor's step shrinks with the critic's gradient
+    backward(1e3)
+    clip_gradients(model, 1.0, separate=True)
+    apart = torch.cat([p.grad.flatten() for p in model.actor.parameters() if p.grad is not None]).norm()
+    assert apart == pytest.approx(min(1.0, g_actor), rel=1e-4)
+    critic = torch.cat([p.grad.flatten() for p in model.critic.parameters() if p.grad is not None]).norm()
+    assert critic == pytest.approx(1.0, rel=1e-4)
+
+
+def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
+    """`ref_skip`: the untrained actor's mean is the next reference pose as an action; the plumbing
+    (training, checkpoint, ONNX) carries it and torch and onnxruntime still agree."""
+    import onnxruntime as ort
+    from gmt_train.export import export_onnx, load_exportable
+    from gmt_train.train import train_teacher
+
+    default = tuple(np.linspace(-0.3, 0.3, 23))
+    cfg = ModelConfig(base_dim=159, window=4, ref_skip=True, default_pos=default, action_scale=0.5)
+    actor = MoEActor(cfg)
+    raw = torch.randn(8, cfg.obs_dim)
+    mean, _ = actor(torch.zeros_like(raw), raw)
+    expected = (raw[:, 159 : 159 + 23] - torch.tensor(default, dtype=torch.float32)) / 0.5
+    assert torch.allclose(mean, expected, atol=0.05)
+    with pytest.raises(ValueError, match="raw observation"):
+        actor(raw)
+
+    run = tiny(tmp_path, net={"hidden": [32], "critic_hidden": [32], "experts": 2, "latent": 16, "ref_skip": True})
+    train_teacher(run, resume=False, max_iterations=2, quiet=True)
+    policy, mcfg, _, _ = load_exportable(run.run_dir / "teacher_last.pt")
+    assert mcfg.ref_skip and len(mcfg.default_pos) == 23
+    onnx_path = export_onnx(run.run_dir / "teacher_last.pt", tmp_path / "t.onnx")
+    x = torch.randn(4, mcfg.obs_dim)
+    with torch.no_grad():
+        a_t, _ = policy(x)
+    sess = ort.InferenceSession(str(onnx_path))
+    a_o = np.concatenate([sess.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(4)])
+    np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)

@@ -55,7 +55,7 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         wall = run_summary(cfg.run_dir / "progress.csv")["wall_s"]
         model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)
-        ev = evaluate(lambda x, m=model: m.actor(m.actor_norm(x))[0], train, cfg.env, "teacher", cfg.eval_seconds)
+        ev = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds)
         rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, "params": n_params(model), **ev["aggregate"],
                      "paper_E_mpkpe": PAPER[name]})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)

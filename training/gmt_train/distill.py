@@ -22,9 +22,7 @@ def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig, dict]:
     """The teacher, its model config, and where its run stood (iteration, samples)."""
     state = torch.load(path, map_location=device(), weights_only=False)
     meta = {"iteration": int(state.get("iteration", 0)), "samples": int(state.get("samples", 0))}
-    mcfg = ModelConfig(**{**state["model_config"], "hidden": tuple(state["model_config"]["hidden"]),
-                          "gate_hidden": tuple(state["model_config"]["gate_hidden"]),
-                          "critic_hidden": tuple(state["model_config"]["critic_hidden"])})  # fmt: skip
+    mcfg = ModelConfig.from_dict(state["model_config"])
     model = ActorCritic(mcfg, mcfg).to(device())
     model.load_state_dict(state["model"])
     model.eval()
@@ -52,7 +50,7 @@ class Student(torch.nn.Module):
         self.actor = MoEActor(cfg)
 
     def forward(self, obs: torch.Tensor):
-        return self.actor(self.norm(obs))
+        return self.actor(self.norm(obs), obs)
 
 
 def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_iterations: int | None = None,
@@ -65,7 +63,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
     train, held = split_data(cfg)
     env = TrackingEnv(train, cfg.env)
     obs = env.get_observations()
-    scfg = model_config(cfg, "student", env.obs_sizes["student"])
+    scfg = model_config(cfg, "student", env.obs_sizes["student"], env)
     student = Student(scfg).to(device())
     opt = torch.optim.Adam(student.parameters(), lr=cfg.student_lr)
     ckpt = run / "student_last.pt"
@@ -85,7 +83,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
         falls = 0.0
         for _ in range(T):
             with torch.no_grad():
-                label = teacher.actor(teacher.actor_norm(obs["teacher"]))[0]
+                label = teacher.mean(obs["teacher"])
                 student.norm.update(obs["student"])
                 act = student(obs["student"])[0]
             s_obs.append(obs["student"])

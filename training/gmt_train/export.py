@@ -14,14 +14,9 @@ from gmt_train.models import ExportedPolicy, ModelConfig, MoEActor, RunningNorm
 from gmt_train.run_config import RunConfig, _build
 
 
-def _model_config(d: dict) -> ModelConfig:
-    return ModelConfig(**{**d, "hidden": tuple(d["hidden"]), "gate_hidden": tuple(d["gate_hidden"]),
-                          "critic_hidden": tuple(d["critic_hidden"])})  # fmt: skip
-
-
 def load_exportable(ckpt: Path) -> tuple[ExportedPolicy, ModelConfig, RunConfig, str]:
     state = torch.load(ckpt, map_location="cpu", weights_only=False)
-    mcfg = _model_config(state["model_config"])
+    mcfg = ModelConfig.from_dict(state["model_config"])
     run_cfg = _build(RunConfig, state["run_config"], str(ckpt))
     sd = state["model"]
     actor = MoEActor(mcfg)

@@ -32,6 +32,13 @@ class ModelConfig:
     critic_window: bool = True  # False: the critic reads [base, g_t] only (it has the privileged state)
     num_actions: int = 23
     init_std: float = 0.8
+    # The action mean is the reference's next joint positions expressed as an action,
+    # (q_ref − default)/action_scale, plus the network's output (a learned correction, initialised
+    # near zero): the untrained policy already asks the PD loop for the reference pose. The policy's
+    # inputs and outputs are unchanged (the skip reads q_ref from the raw observation).
+    ref_skip: bool = False
+    default_pos: tuple[float, ...] = ()
+    action_scale: float = 0.5
 
     @property
     def obs_dim(self) -> int:
@@ -39,6 +46,12 @@ class ModelConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict) -> ModelConfig:
+        """From a checkpoint's `model_config` (tuples may come back as lists; old ones lack new keys)."""
+        tuples = ("hidden", "gate_hidden", "critic_hidden", "default_pos")
+        return ModelConfig(**{k: tuple(v) if k in tuples else v for k, v in d.items()})
 
 
 def mlp(sizes: list[int], act=nn.ELU, last_act: bool = False) -> nn.Sequential:
@@ -100,15 +113,33 @@ class MoEActor(nn.Module):
         else:
             self.net = mlp([d, *matched_hidden(cfg, d), cfg.num_actions])
         self.log_std = nn.Parameter(torch.full((cfg.num_actions,), float(torch.log(torch.tensor(cfg.init_std)))))
+        if cfg.ref_skip:
+            if len(cfg.default_pos) != cfg.num_actions:
+                raise ValueError(
+                    f"ref_skip needs default_pos with {cfg.num_actions} values, got {len(cfg.default_pos)}"
+                )
+            self.register_buffer("skip_default", torch.tensor(cfg.default_pos, dtype=torch.float32))
+            with torch.no_grad():  # start as "track the reference": the corrections begin near zero
+                for head in self.experts if cfg.moe else [self.net]:
+                    head[-1].weight.mul_(0.01)
+                    head[-1].bias.zero_()
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(action mean, gating weights); gating is all ones for the MLP variant (one 'expert')."""
+    def forward(self, obs: torch.Tensor, raw: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action mean, gating weights) from the normalised observation (and the raw one, for
+        `ref_skip`); gating is all ones for the MLP variant (one 'expert')."""
         x = self.trunk(obs)
         if not self.cfg.moe:
-            return self.net(x), torch.ones(obs.shape[0], 1, dtype=obs.dtype)
-        p = torch.softmax(self.gate(x), dim=-1)
-        a = torch.stack([e(x) for e in self.experts], dim=1)  # (B, n, A)
-        return (p.unsqueeze(-1) * a).sum(dim=1), p
+            mean, p = self.net(x), torch.ones(obs.shape[0], 1, dtype=obs.dtype)
+        else:
+            p = torch.softmax(self.gate(x), dim=-1)
+            a = torch.stack([e(x) for e in self.experts], dim=1)  # (B, n, A)
+            mean = (p.unsqueeze(-1) * a).sum(dim=1)
+        if self.cfg.ref_skip:
+            if raw is None:
+                raise ValueError("an actor with ref_skip needs the raw observation as well")
+            j = self.cfg.base_dim  # the first target frame's joint positions (g_t, or the window's first)
+            mean = mean + (raw[:, j : j + self.cfg.num_actions] - self.skip_default) / self.cfg.action_scale
+        return mean, p
 
 
 def matched_hidden(cfg: ModelConfig, d: int) -> list[int]:
@@ -167,4 +198,4 @@ class ExportedPolicy(nn.Module):
         self.norm, self.actor = norm, actor
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.actor(self.norm(obs))
+        return self.actor(self.norm(obs), obs)

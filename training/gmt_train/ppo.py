@@ -31,6 +31,10 @@ class PPOConfig:
     lr: float = 1e-3
     desired_kl: float = 0.01
     max_grad_norm: float = 1.0
+    # Clip the actor's and the critic's gradients each to max_grad_norm. One joint clip (rsl-rl's) let
+    # the critic's gradient (norm 300-2 000 on unscaled returns of ~230) shrink the actor's (norm ~3)
+    # by a factor that changed from minibatch to minibatch (measured on the calibration run).
+    separate_grad_clip: bool = True
     max_std: float | None = None  # project the action std below this after every step (None: free)
 
     def to_dict(self) -> dict:
@@ -46,8 +50,12 @@ class ActorCritic(nn.Module):
         self.critic = Critic(critic_cfg)
 
     def dist(self, obs: torch.Tensor):
-        mean, gate = self.actor(self.actor_norm(obs))
+        mean, gate = self.actor(self.actor_norm(obs), obs)
         return torch.distributions.Normal(mean, self.actor.log_std.exp().expand_as(mean)), gate
+
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic action (evaluation, labels for the student)."""
+        return self.actor(self.actor_norm(obs), obs)[0]
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(self.critic_norm(obs))
@@ -77,7 +85,8 @@ class PPO:
         c = self.cfg
         n = batch["obs"].shape[0]
         mb = n // c.minibatches
-        stats = {"loss/surrogate": 0.0, "loss/value": 0.0, "loss/entropy": 0.0, "kl": 0.0}
+        stats = {"loss/surrogate": 0.0, "loss/value": 0.0, "loss/entropy": 0.0, "kl": 0.0, "grad/actor": 0.0,
+                 "grad/critic": 0.0}  # fmt: skip
         count = 0
         for _ in range(c.epochs):
             perm = torch.randperm(n)
@@ -114,17 +123,34 @@ class PPO:
                 loss = surrogate + c.value_coef * value_loss - c.entropy_coef * entropy
                 self.opt.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.model.parameters(), c.max_grad_norm)
+                g_actor, g_critic = clip_gradients(self.model, c.max_grad_norm, c.separate_grad_clip)
                 self.opt.step()
                 self.project_std()
                 stats["loss/surrogate"] += surrogate.item()
                 stats["loss/value"] += value_loss.item()
                 stats["loss/entropy"] += entropy.item()
                 stats["kl"] += float(kl)
+                stats["grad/actor"] += g_actor
+                stats["grad/critic"] += g_critic
                 count += 1
         out = {k: v / count for k, v in stats.items()}
         out["lr"] = self.lr
         return out
+
+
+def clip_gradients(model: ActorCritic, max_norm: float, separate: bool = True) -> tuple[float, float]:
+    """Clip gradient norms (actor and critic apart, or jointly); returns their norms before clipping."""
+    actor = [p for p in model.actor.parameters() if p.grad is not None]
+    critic = [p for p in model.critic.parameters() if p.grad is not None]
+    if not separate:
+        norms = _norm(actor), _norm(critic)
+        nn.utils.clip_grad_norm_(model.parameters(), max_norm)
+        return norms
+    return float(nn.utils.clip_grad_norm_(actor, max_norm)), float(nn.utils.clip_grad_norm_(critic, max_norm))
+
+
+def _norm(params) -> float:
+    return float(torch.sqrt(sum((p.grad.detach() ** 2).sum() for p in params))) if params else 0.0
 
 
 def gae(rewards, values, dones, time_outs, last_value, gamma: float, lam: float):

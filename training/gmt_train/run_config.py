@@ -29,6 +29,9 @@ class NetConfig:
     # The "critic on the same input": the critic has its own encoder over the window.
     # Runs started before this option existed (the default run) set it false to keep resuming.
     critic_window: bool = True
+    # The actor's mean = the reference's next joint positions as an action + a learned correction
+    # (models.ModelConfig.ref_skip). Off for runs begun before it existed.
+    ref_skip: bool = False
 
 
 @dataclass

@@ -49,14 +49,16 @@ def split_data(cfg: RunConfig):
     return train, held
 
 
-def model_config(cfg: RunConfig, group: str, obs_dim: int) -> ModelConfig:
+def model_config(cfg: RunConfig, group: str, obs_dim: int, env: TrackingEnv | None = None) -> ModelConfig:
     o = cfg.env.obs
     window = len(o.window_offsets())
     base = obs_dim - FRAME * (int(o.next_frame) + window)
     n = cfg.net
     return ModelConfig(base_dim=base, next_frame=o.next_frame, window=window, latent=n.latent, experts=n.experts,
                        moe=n.moe, hidden=n.hidden, gate_hidden=n.gate_hidden, critic_hidden=n.critic_hidden,
-                       conv_channels=n.conv_channels, critic_window=n.critic_window)  # fmt: skip
+                       conv_channels=n.conv_channels, critic_window=n.critic_window, ref_skip=n.ref_skip,
+                       default_pos=tuple(float(x) for x in env.default) if env is not None else (),
+                       action_scale=float(env.action_scale) if env is not None else 0.5)  # fmt: skip
 
 
 def save(path: Path, **state) -> None:
@@ -74,7 +76,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
     env = TrackingEnv(train, cfg.env)
     obs = env.get_observations()
     dims = env.obs_sizes
-    mcfg = model_config(cfg, "teacher", dims["teacher"])
+    mcfg = model_config(cfg, "teacher", dims["teacher"], env)
     model = ActorCritic(mcfg, mcfg).to(device())
     algo = PPO(model, cfg.ppo)
     ckpt = run / "teacher_last.pt"
@@ -145,9 +147,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         if held and cfg.eval_every and it % cfg.eval_every == 0:
             from gmt_train.evaluate import evaluate
 
-            last_eval = evaluate(
-                lambda x: model.actor(model.actor_norm(x))[0], held, cfg.env, "teacher", cfg.eval_seconds
-            )
+            last_eval = evaluate(model.mean, held, cfg.env, "teacher", cfg.eval_seconds)
             row.update({f"eval/{k}": v for k, v in last_eval["aggregate"].items()})
         log.write(samples, row)
         if not quiet:
