@@ -275,3 +275,13 @@ def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
     sess = ort.InferenceSession(str(onnx_path))
     a_o = np.concatenate([sess.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(4)])
     np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)
+
+
+def test_plot_draws_one_run_and_overlays_several(trained, tmp_path):
+    from gmt_train.cli import main
+
+    cfg, _ = trained
+    assert main(["plot", str(cfg.run_dir), "--out", str(tmp_path / "one.png")]) == 0
+    assert main(["plot", str(cfg.run_dir), str(cfg.run_dir), "--out", str(tmp_path / "two.png")]) == 0
+    assert (tmp_path / "one.png").stat().st_size > 10_000 and (tmp_path / "two.png").stat().st_size > 10_000
+    assert main(["plot", str(cfg.run_dir), str(cfg.run_dir)]) == 2  # overlaying needs --out

@@ -6,6 +6,19 @@ import argparse
 import sys
 
 
+def _plot(a) -> int:
+    from gmt_train import plot
+
+    if len(a.run_dir) == 1:
+        print(f"wrote {plot.plot_run(a.run_dir[0], a.out)}")
+        return 0
+    if not a.out:
+        print("gmt-train plot: several runs are overlaid into one file; give --out F.png", file=sys.stderr)
+        return 2
+    print(f"wrote {plot.plot_compare(a.run_dir, a.out)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gmt-train", description="Headless GMT training for the Unitree G1")
     sub = p.add_subparsers(dest="command", required=True)
@@ -45,11 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--out", default=None, help="also write the table (markdown) here")
     ab.set_defaults(func=lambda a: __import__("gmt_train.ablate", fromlist=["main"]).main(a))
     pl = sub.add_parser("plot", help="training curves of a run as a PNG")
-    pl.add_argument("run_dir")
+    pl.add_argument("run_dir", nargs="+", help="one run (its curves), or several (overlaid; needs --out)")
     pl.add_argument("--out", default=None)
-    pl.set_defaults(
-        func=lambda a: print(f"wrote {__import__('gmt_train.plot', fromlist=['plot_run']).plot_run(a.run_dir, a.out)}")
-    )
+    pl.set_defaults(func=_plot)
     mc = sub.add_parser("card", help="a policy's model card from its run logs, data and a gmt-play eval report")
     mc.add_argument("--run", required=True, help="run folder (runs/<name>) with progress.csv and student/")
     mc.add_argument("--report", required=True, help="report.json written by `gmt-play eval`")

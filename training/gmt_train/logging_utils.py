@@ -43,7 +43,7 @@ class RunLog:
     def progress(self, done: int, extra: str = "") -> str:
         el = time.time() - self.t0
         rate = (done - self.start_done) / max(el, 1e-9)
-        eta = (self.total - done) / max(rate, 1e-9)
+        eta = max(0.0, self.total - done) / max(rate, 1e-9)
         line = (f"{done / 1e6:7.2f}M / {self.total / 1e6:.1f}M samples | {rate:6.0f} samples/s | "
                 f"ETA {int(eta // 3600)}:{int(eta % 3600 // 60):02d}:{int(eta % 60):02d} | {extra}")  # fmt: skip
         print(line, flush=True)

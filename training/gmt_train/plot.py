@@ -1,5 +1,5 @@
 """`gmt-train plot RUN_DIR`: training curves from progress.csv (return, episode length, reward terms,
-losses, time split) as one PNG."""
+losses, time split) as one PNG; `gmt-train plot RUN_A RUN_B ... --out F.png`: runs overlaid."""
 
 from __future__ import annotations
 
@@ -79,6 +79,35 @@ def _eval_panel(ax, series) -> None:
     ax.set_title("held-out clips")
     ax.legend(loc="upper left", fontsize=8)
     ax2.legend(loc="lower right", fontsize=8)
+
+
+COMPARE = ("episode/length", "/reward/joint_pos", "/reward/root_vel", "/reward/key_body")
+
+
+def plot_compare(run_dirs: list[str | Path], out: str | Path) -> Path:
+    """The runs' episode length and tracking terms against samples, one line per run (for runs with
+    the same reward weights: the terms are compared as logged)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(COMPARE), figsize=(4.2 * len(COMPARE), 3.6))
+    for run in map(Path, run_dirs):
+        rows = list(csv.DictReader(open(run / "progress.csv")))
+        if not rows:
+            raise ValueError(f"{run}/progress.csv has no rows yet")
+        for ax, key in zip(axes, COMPARE):
+            pts = [(float(r["samples"]) / 1e6, float(r[key])) for r in rows if r.get(key) not in (None, "")]
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1, label=run.name)
+    for ax, key in zip(axes, COMPARE):
+        ax.set_title(key.strip("/").replace("reward/", "reward term: "))
+        ax.set_xlabel("samples (M)")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return Path(out)
 
 
 def _save(fig, axes, run_dir: Path, out, plt) -> Path:
