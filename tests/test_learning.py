@@ -251,6 +251,7 @@ def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
     """`ref_skip`: the untrained actor's mean is the next reference pose as an action; the plumbing
     (training, checkpoint, ONNX) carries it and torch and onnxruntime still agree."""
     import onnxruntime as ort
+    from gmt_train.distill import train_student
     from gmt_train.export import export_onnx, load_exportable
     from gmt_train.train import train_teacher
 
@@ -266,15 +267,17 @@ def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
 
     run = tiny(tmp_path, net={"hidden": [32], "critic_hidden": [32], "experts": 2, "latent": 16, "ref_skip": True})
     train_teacher(run, resume=False, max_iterations=2, quiet=True)
-    policy, mcfg, _, _ = load_exportable(run.run_dir / "teacher_last.pt")
-    assert mcfg.ref_skip and len(mcfg.default_pos) == 23
-    onnx_path = export_onnx(run.run_dir / "teacher_last.pt", tmp_path / "t.onnx")
-    x = torch.randn(4, mcfg.obs_dim)
-    with torch.no_grad():
-        a_t, _ = policy(x)
-    sess = ort.InferenceSession(str(onnx_path))
-    a_o = np.concatenate([sess.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(4)])
-    np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)
+    train_student(run, run.run_dir / "teacher_last.pt", resume=False, max_iterations=1, quiet=True)
+    for ckpt in ("teacher_last.pt", "student_last.pt"):
+        policy, mcfg, _, _ = load_exportable(run.run_dir / ckpt)
+        assert mcfg.ref_skip and len(mcfg.default_pos) == 23
+        onnx_path = export_onnx(run.run_dir / ckpt, tmp_path / f"{ckpt}.onnx")
+        x = torch.randn(4, mcfg.obs_dim)
+        with torch.no_grad():
+            a_t, _ = policy(x)
+        sess = ort.InferenceSession(str(onnx_path))
+        a_o = np.concatenate([sess.run(None, {"obs": x[i : i + 1].numpy()})[0] for i in range(4)])
+        np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)
 
 
 def test_plot_draws_one_run_and_overlays_several(trained, tmp_path):
