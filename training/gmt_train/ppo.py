@@ -143,14 +143,10 @@ def clip_gradients(model: ActorCritic, max_norm: float, separate: bool = True) -
     actor = [p for p in model.actor.parameters() if p.grad is not None]
     critic = [p for p in model.critic.parameters() if p.grad is not None]
     if not separate:
-        norms = _norm(actor), _norm(critic)
+        norms = tuple(float(nn.utils.get_total_norm([p.grad for p in ps])) if ps else 0.0 for ps in (actor, critic))
         nn.utils.clip_grad_norm_(model.parameters(), max_norm)
         return norms
     return float(nn.utils.clip_grad_norm_(actor, max_norm)), float(nn.utils.clip_grad_norm_(critic, max_norm))
-
-
-def _norm(params) -> float:
-    return float(torch.sqrt(sum((p.grad.detach() ** 2).sum() for p in params))) if params else 0.0
 
 
 def gae(rewards, values, dones, time_outs, last_value, gamma: float, lam: float):
