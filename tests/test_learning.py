@@ -288,3 +288,64 @@ def test_plot_draws_one_run_and_overlays_several(trained, tmp_path):
     assert main(["plot", str(cfg.run_dir), str(cfg.run_dir), "--out", str(tmp_path / "two.png")]) == 0
     assert (tmp_path / "one.png").stat().st_size > 10_000 and (tmp_path / "two.png").stat().st_size > 10_000
     assert main(["plot", str(cfg.run_dir), str(cfg.run_dir)]) == 2  # overlaying needs --out
+
+
+def _ppo_batch(model, n: int = 64, returns: float = 0.0, seed: int = 0):
+    torch.manual_seed(seed)
+    obs = torch.randn(n, model.actor_norm.mean.shape[0])
+    with torch.no_grad():
+        d, _ = model.dist(obs)
+        actions = d.sample()
+        values = model.value(obs)
+    return {"obs": obs, "critic_obs": obs, "actions": actions, "logp": d.log_prob(actions).sum(-1), "mu": d.mean,
+            "std": d.stddev, "adv": torch.randn(n), "values": values, "returns": values + returns}  # fmt: skip
+
+
+def test_critic_lr_stays_fixed_while_the_kl_rule_moves_the_actors():
+    from gmt_train.ppo import PPO, ActorCritic, PPOConfig
+
+    mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,))
+    for critic_lr, expect in ((None, "shared"), (3e-4, 3e-4)):
+        # desired_kl tiny: every minibatch's KL is "too large", so the actor's step size shrinks
+        algo = PPO(ActorCritic(mc, mc), PPOConfig(lr=1e-3, desired_kl=1e-9, critic_lr=critic_lr))
+        for _ in range(3):
+            out = algo.update(_ppo_batch(algo.model))
+        assert out["lr"] < 1e-4
+        assert out["lr_critic"] == (out["lr"] if expect == "shared" else expect)
+
+
+def test_value_clip_off_lets_the_critic_move_further_in_one_update():
+    from gmt_train.ppo import PPO, ActorCritic, PPOConfig
+
+    moved = {}
+    for clip in (0.2, 0.0):
+        torch.manual_seed(0)
+        mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,))
+        algo = PPO(ActorCritic(mc, mc), PPOConfig(lr=1e-2, desired_kl=1e9, value_clip=clip, epochs=20))
+        batch = _ppo_batch(algo.model, returns=50.0)  # returns far above the values, as with unscaled rewards
+        algo.update(batch)
+        with torch.no_grad():
+            moved[clip] = (algo.model.value(batch["critic_obs"]) - batch["values"]).mean().item()
+    # clipped, a sample stops pulling once its value moved 0.2: the mean moves ~1 (measured 1.08)
+    assert moved[0.2] < 2.0
+    assert moved[0.0] > 10 * moved[0.2]  # measured 32
+
+
+def test_resume_splits_a_one_group_optimizer_into_actor_and_critic():
+    from gmt_train.ppo import PPO, ActorCritic, PPOConfig
+
+    mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,))
+    model = ActorCritic(mc, mc)
+    old = torch.optim.Adam(model.parameters(), lr=1e-3)  # the optimizer before session 5
+    model.value(torch.randn(4, mc.obs_dim)).sum().backward()
+    model.actor(torch.randn(4, mc.obs_dim))[0].sum().backward()
+    old.step()
+    algo = PPO(model, PPOConfig(critic_lr=5e-4))
+    algo.load_optimizer(old.state_dict(), lr=2e-5)
+    assert [g["lr"] for g in algo.opt.param_groups] == [2e-5, 5e-4]
+    for p_old, p_new in zip(model.parameters(), [p for g in algo.opt.param_groups for p in g["params"]]):
+        assert p_old is p_new
+        if p_old in old.state:  # parameters without a gradient have no Adam state
+            assert torch.equal(old.state[p_old]["exp_avg"], algo.opt.state[p_new]["exp_avg"])
+    assert len(algo.opt.state) == len(old.state) > 0
+    algo.update(_ppo_batch(model))  # and it steps

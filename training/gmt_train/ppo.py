@@ -25,7 +25,7 @@ class PPOConfig:
     gamma: float = 0.99
     lam: float = 0.95
     clip: float = 0.2
-    value_clip: float = 0.2
+    value_clip: float = 0.2  # 0 turns value clipping off (plain squared error)
     value_coef: float = 1.0
     entropy_coef: float = 0.005
     lr: float = 1e-3
@@ -36,6 +36,10 @@ class PPOConfig:
     # by a factor that changed from minibatch to minibatch (measured on the calibration run).
     separate_grad_clip: bool = True
     max_std: float | None = None  # project the action std below this after every step (None: free)
+    # A fixed step size for the critic. None: the actor's KL-adaptive one (rsl-rl's single optimizer).
+    # Measured on training/runs/refskip: the KL rule held the shared step size at its 1e-5 floor for
+    # 95 % of 800 iterations, and the critic's squared error rose to ~700 on returns of ~600.
+    critic_lr: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,7 +69,32 @@ class PPO:
     def __init__(self, model: ActorCritic, cfg: PPOConfig):
         self.model, self.cfg = model, cfg
         self.lr = cfg.lr
-        self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        # Two parameter groups, actor then critic (model.parameters()' order), so the KL rule can steer
+        # the actor's step size alone.
+        self.n_actor = len(list(model.actor.parameters()))
+        self.opt = torch.optim.Adam(
+            [{"params": list(model.actor.parameters())}, {"params": list(model.critic.parameters())}], lr=cfg.lr
+        )
+        self.set_lr(cfg.lr)
+
+    def set_lr(self, lr: float) -> None:
+        self.lr = lr
+        actor, critic = self.opt.param_groups
+        actor["lr"] = lr
+        critic["lr"] = self.cfg.critic_lr if self.cfg.critic_lr is not None else lr
+
+    def load_optimizer(self, state: dict, lr: float) -> None:
+        """Restore the optimizer; a checkpoint from before the actor/critic split (one group over
+        actor then critic parameters, in the same order) is split into the two groups."""
+        state = dict(state)
+        if len(state["param_groups"]) == 1:
+            g = state["param_groups"][0]
+            state["param_groups"] = [
+                dict(g, params=g["params"][: self.n_actor]),
+                dict(g, params=g["params"][self.n_actor :]),
+            ]
+        self.opt.load_state_dict(state)
+        self.set_lr(lr)
 
     @torch.no_grad()
     def project_std(self) -> None:
@@ -107,18 +136,19 @@ class PPO:
                         .mean()
                     )
                     if kl > 2 * c.desired_kl:
-                        self.lr = max(1e-5, self.lr / 1.5)
+                        self.set_lr(max(1e-5, self.lr / 1.5))
                     elif kl < c.desired_kl / 2:
-                        self.lr = min(1e-2, self.lr * 1.5)
-                    for g in self.opt.param_groups:
-                        g["lr"] = self.lr
+                        self.set_lr(min(1e-2, self.lr * 1.5))
                 ratio = torch.exp(logp - batch["logp"][idx])
                 adv = batch["adv"][idx]
                 surrogate = -torch.min(ratio * adv, torch.clamp(ratio, 1 - c.clip, 1 + c.clip) * adv).mean()
                 v = self.model.value(batch["critic_obs"][idx])
                 v_old, ret = batch["values"][idx], batch["returns"][idx]
-                v_clipped = v_old + torch.clamp(v - v_old, -c.value_clip, c.value_clip)
-                value_loss = torch.max((v - ret) ** 2, (v_clipped - ret) ** 2).mean()
+                if c.value_clip:
+                    v_clipped = v_old + torch.clamp(v - v_old, -c.value_clip, c.value_clip)
+                    value_loss = torch.max((v - ret) ** 2, (v_clipped - ret) ** 2).mean()
+                else:
+                    value_loss = ((v - ret) ** 2).mean()
                 entropy = d.entropy().sum(-1).mean()
                 loss = surrogate + c.value_coef * value_loss - c.entropy_coef * entropy
                 self.opt.zero_grad()
@@ -135,6 +165,7 @@ class PPO:
                 count += 1
         out = {k: v / count for k, v in stats.items()}
         out["lr"] = self.lr
+        out["lr_critic"] = self.opt.param_groups[1]["lr"]
         return out
 
 

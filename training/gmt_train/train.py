@@ -84,8 +84,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
     if resume and ckpt.exists():
         state = torch.load(ckpt, map_location=device(), weights_only=False)
         model.load_state_dict(state["model"])
-        algo.opt.load_state_dict(state["optimizer"])
-        algo.lr = state["lr"]
+        algo.load_optimizer(state["optimizer"], state["lr"])
         it, samples = state["iteration"], state["samples"]
         env.sampler.c[:] = state["sampler_c"] if len(state["sampler_c"]) == env.sampler.num_subclips else env.sampler.c
         if not quiet:
