@@ -349,3 +349,18 @@ def test_resume_splits_a_one_group_optimizer_into_actor_and_critic():
             assert torch.equal(old.state[p_old]["exp_avg"], algo.opt.state[p_new]["exp_avg"])
     assert len(algo.opt.state) == len(old.state) > 0
     algo.update(_ppo_batch(model))  # and it steps
+
+
+def test_a_resumed_student_takes_the_configs_step_size(trained, tmp_path):
+    import dataclasses
+
+    from gmt_train.distill import train_student
+
+    cfg, _ = trained
+    teacher = cfg.run_dir / "teacher_last.pt"
+    first = dataclasses.replace(cfg, out_dir=tmp_path, student_lr=5e-4)
+    train_student(first, teacher, resume=False, max_iterations=1, quiet=True)
+    train_student(dataclasses.replace(first, student_lr=1e-4), teacher, max_iterations=2, quiet=True)
+    state = torch.load(first.run_dir / "student_last.pt", map_location="cpu", weights_only=False)
+    assert state["iteration"] == 2
+    assert [g["lr"] for g in state["optimizer"]["param_groups"]] == [1e-4]

@@ -184,7 +184,7 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         f"1-D conv encoder ({net['conv_channels']} channels) over the future window to a {net['latent']}-d latent; "
         "input: proprioception, 20-step history, next reference frame, window.",
         f"- Trained by this project's code (`gmt-train teacher`, then `gmt-train student`), config `{cfg_dict['name']}` "
-        f"(training/configs/teacher_default.toml), {env['num_envs']} environments, physics {1 / env['physics_dt']:.0f} Hz, "
+        f"(as run: `{run_dir}/config.json`), {env['num_envs']} environments, physics {1 / env['physics_dt']:.0f} Hz, "
         f"control {1 / (env['physics_dt'] * env['decimation']):.0f} Hz, domain randomisation and Adaptive Sampling on.\n",
         "## Data\n",
         "\n".join(data_lines),

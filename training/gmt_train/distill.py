@@ -72,6 +72,8 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
         state = torch.load(ckpt, map_location=device(), weights_only=False)
         student.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
+        for g in opt.param_groups:  # the config's step size applies on resume (load_state_dict restores the old one)
+            g["lr"] = cfg.student_lr
         it, samples = state["iteration"], state["samples"]
     record_teacher(run / "student", teacher_ckpt, teacher_meta, samples, fresh=samples == 0)
     log = RunLog(run / "student", cfg.student_samples, samples)
