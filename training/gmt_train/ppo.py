@@ -38,7 +38,7 @@ class PPOConfig:
     max_std: float | None = None  # project the action std below this after every step (None: free)
     # A fixed step size for the critic. None: the actor's KL-adaptive one (rsl-rl's single optimizer).
     # Measured on training/runs/refskip: the KL rule held the shared step size at its 1e-5 floor for
-    # 95 % of 800 iterations, and the critic's squared error rose to ~700 on returns of ~600.
+    # 95 % of 880 iterations, and the critic's squared error rose to ~700 on returns of ~600.
     critic_lr: float | None = None
 
     def to_dict(self) -> dict:
@@ -68,7 +68,6 @@ class ActorCritic(nn.Module):
 class PPO:
     def __init__(self, model: ActorCritic, cfg: PPOConfig):
         self.model, self.cfg = model, cfg
-        self.lr = cfg.lr
         # Two parameter groups, actor then critic (model.parameters()' order), so the KL rule can steer
         # the actor's step size alone.
         self.n_actor = len(list(model.actor.parameters()))
