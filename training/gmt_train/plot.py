@@ -7,6 +7,19 @@ import csv
 from pathlib import Path
 
 
+def _rows(run_dir: Path) -> list[dict]:
+    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+    if not rows:
+        raise ValueError(f"{run_dir}/progress.csv has no rows yet")
+    return rows
+
+
+def _series(rows: list[dict], key: str) -> tuple[list[float], list[float]]:
+    """(samples in M, value) of the rows that logged `key` (some keys are logged only now and then)."""
+    pts = [(float(r["samples"]) / 1e6, float(r[key])) for r in rows if r.get(key) not in (None, "")]
+    return [p[0] for p in pts], [p[1] for p in pts]
+
+
 def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     import matplotlib
 
@@ -14,14 +27,10 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
-    if not rows:
-        raise ValueError(f"{run_dir}/progress.csv has no rows yet")
-    x = [float(r["samples"]) / 1e6 for r in rows]
+    rows = _rows(run_dir)
 
     def series(key):
-        pts = [(xi, float(r[key])) for xi, r in zip(x, rows) if r.get(key) not in (None, "")]
-        return [p[0] for p in pts], [p[1] for p in pts]
+        return _series(rows, key)
 
     if "loss/imitation" in rows[0]:
         fig, axes = plt.subplots(1, 3, figsize=(14, 4))
@@ -94,12 +103,9 @@ def plot_compare(run_dirs: list[str | Path], out: str | Path) -> Path:
 
     fig, axes = plt.subplots(1, len(COMPARE), figsize=(4.2 * len(COMPARE), 3.6))
     for run in map(Path, run_dirs):
-        rows = list(csv.DictReader(open(run / "progress.csv")))
-        if not rows:
-            raise ValueError(f"{run}/progress.csv has no rows yet")
+        rows = _rows(run)
         for ax, key in zip(axes, COMPARE):
-            pts = [(float(r["samples"]) / 1e6, float(r[key])) for r in rows if r.get(key) not in (None, "")]
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1, label=run.name)
+            ax.plot(*_series(rows, key), lw=1, label=run.name)
     for ax, key in zip(axes, COMPARE):
         ax.set_title(key.strip("/").replace("reward/", "reward term: "))
         ax.set_xlabel("samples (M)")
