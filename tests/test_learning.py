@@ -141,6 +141,27 @@ def test_ablation_script_runs_every_variant(tmp_path):
     assert "| no_moe |" in table(rows, 1024, 7)
 
 
+def test_plain_ppo_variant_is_the_issue_baseline():
+    """baseline8.toml: plain_ppo drops all three parts and takes the issue's MLP 256-128; full keeps them."""
+    from gmt_train.ablate import variants
+    from gmt_train.run_config import load_run_config
+
+    v = variants(load_run_config("training/configs/baseline8.toml"))
+    plain, full = v["plain_ppo"], v["full"]
+    assert (plain.net.moe, plain.env.sampling.adaptive, plain.env.obs.window_steps) == (False, False, 0)
+    assert plain.net.hidden == (256, 128) and full.net.hidden == (128, 64)
+    assert full.net.moe and full.env.sampling.adaptive and full.env.obs.window_steps > 0
+    # Everything else the same: the comparison changes only what the paper's method adds.
+    assert (plain.ppo, plain.env.rewards, plain.env.randomization, plain.seed, plain.data) == (
+        full.ppo,
+        full.env.rewards,
+        full.env.randomization,
+        full.seed,
+        full.data,
+    )
+    assert v["no_moe"].net.hidden == (128, 64)  # plain_hidden applies to the baseline only
+
+
 def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     """`gmt-train card`: every number in the card comes from the logs and the eval report."""
     import csv

@@ -33,7 +33,9 @@ def variants(base: RunConfig) -> dict[str, RunConfig]:
         "window_no_next": replace(base, env=replace(env, obs=replace(env.obs, next_frame=False))),
         # The baseline the paper's method has to beat at an equal budget: none of its three parts.
         "plain_ppo": replace(
-            base, net=replace(net, moe=False), env=replace(no_as, obs=replace(env.obs, window_steps=0))
+            base,
+            net=replace(net, moe=False, hidden=net.plain_hidden or net.hidden),
+            env=replace(no_as, obs=replace(env.obs, window_steps=0)),
         ),
     }
 

@@ -32,6 +32,9 @@ class NetConfig:
     # The actor's mean = the reference's next joint positions as an action + a learned correction
     # (models.ModelConfig.ref_skip). Off for runs begun before it existed.
     ref_skip: bool = False
+    # The width of `gmt-train ablate`'s plain-PPO actor (empty: `hidden`), so the baseline can be the
+    # issue's MLP 256-128 while the experts stay 128-64.
+    plain_hidden: tuple[int, ...] = ()
 
 
 @dataclass
@@ -78,7 +81,7 @@ def _build(cls, d: dict, where: str):
     for k, v in d.items():
         if k in _NESTED and isinstance(v, dict):
             kw[k] = _build(_NESTED[k], v, f"{where}.{k}")
-        elif isinstance(v, list) and k in ("hidden", "gate_hidden", "critic_hidden", "terrain_height", "gravity_range",
+        elif isinstance(v, list) and k in ("hidden", "gate_hidden", "critic_hidden", "plain_hidden", "terrain_height", "gravity_range",
                                            "friction_range", "base_mass_range", "base_com_range", "push_velocity",
                                            "motor_strength_range", "action_delay_range"):  # fmt: skip
             kw[k] = tuple(v)
