@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -139,6 +141,23 @@ def test_ablation_script_runs_every_variant(tmp_path):
     rows = run(base, 32 * 16 * 2)
     assert len(rows) == 7 and all(np.isfinite(r["E_mpjpe"]) for r in rows)
     assert "| no_moe |" in table(rows, 1024, 7)
+    saved = json.loads((base.run_dir.parent / f"{base.name}_ablate_full" / "ablate_eval.json").read_text())
+    assert {c["clip"] for c in saved["clips"]} == set(rows[0]["per_clip"])
+
+
+def test_ablation_table_shows_clips_completed_and_where_each_variant_fell():
+    from gmt_train.ablate import table
+
+    def row(name, squat):
+        per_clip = {"walk": (1.0, 0.05), "squat": (squat, 0.12)}
+        return {"variant": name, "E_mpkpe": 50.0, "E_mpjpe": 0.08, "E_vel": 0.1, "E_yaw_vel": 0.2, "completion": 0.8,
+                "completed": sum(c == 1.0 for c, _ in per_clip.values()), "clips": 2, "params": 1000, "wall_s": 600,
+                "paper_E_mpkpe": None, "per_clip": per_clip}  # fmt: skip
+
+    text = table([row("full", 1.0), row("plain_ppo", 0.67)], 12_600_000, 2)
+    assert "12.60M samples" in text and "| full | 50.0 | 0.0800 |" in text
+    assert "| 2/2 |" in text and "| 1/2 |" in text
+    assert "| squat | 100% (0.120 rad) | 67% (0.120 rad) |" in text
 
 
 def test_plain_ppo_variant_is_the_issue_baseline():

@@ -58,7 +58,11 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)
         ev = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds)
+        # Per clip (which clips fell, and where) next to the checkpoint it measured.
+        (cfg.run_dir / "ablate_eval.json").write_text(json.dumps({"samples": out["samples"], **ev}, indent=1))
         rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, "params": n_params(model), **ev["aggregate"],
+                     "completed": sum(c["success"] > 0 for c in ev["clips"]), "clips": len(ev["clips"]),
+                     "per_clip": {c["clip"]: (c["completion"], c["E_mpjpe"]) for c in ev["clips"]},
                      "paper_E_mpkpe": PAPER[name]})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
     return rows
@@ -70,13 +74,19 @@ def n_params(model) -> int:
 
 def table(rows: list[dict], samples: int, clips: int) -> str:
     lines = [f"Ablation at {samples / 1e6:.2f}M samples per variant, {clips} training clips, evaluated from each clip's start",
-             "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | actor params | "
-             "wall (min) | paper E_mpkpe (AMASS-test) |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed | "
+             "actor params | wall (min) | paper E_mpkpe (AMASS-test) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         paper = "—" if r["paper_E_mpkpe"] is None else f"{r['paper_E_mpkpe']:.2f}"
         lines.append(f"| {r['variant']} | {r['E_mpkpe']:.1f} | {r['E_mpjpe']:.4f} | {r['E_vel']:.3f} | {r['E_yaw_vel']:.3f} | "
-                     f"{r['completion']:.0%} | {r['params']:,} | {r['wall_s'] / 60:.1f} | {paper} |")  # fmt: skip
+                     f"{r['completion']:.0%} | {r['completed']}/{r['clips']} | {r['params']:,} | {r['wall_s'] / 60:.1f} | {paper} |")  # fmt: skip
+    clip_names = list(rows[0].get("per_clip", {})) if rows else []
+    if clip_names:  # where each variant fell: completion (and joint error) per clip
+        lines += ["", "| clip | " + " | ".join(r["variant"] for r in rows) + " |", "|---" * (len(rows) + 1) + "|"]
+        for c in clip_names:
+            cells = [f"{r['per_clip'][c][0]:.0%} ({r['per_clip'][c][1]:.3f} rad)" for r in rows]
+            lines.append(f"| {c} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
