@@ -280,6 +280,28 @@ def test_a_crashed_session_process_leaves_the_server_and_other_sessions_running(
     assert msgs[-1]["seq"] > msgs[0]["seq"]
 
 
+def test_a_command_to_a_process_that_just_died_is_a_404_not_a_crash(client):
+    """The pipe can break before the reader thread sees the process go (seen under load in CI)."""
+    sid = new_session(client)
+    session = client.app.state.manager.sessions[sid]
+    real = session._conn
+
+    class Broken:  # the real connection, except that writing to it fails as a dead peer's does
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+        def send(self, obj):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    session._conn = Broken()
+    try:
+        r = client.get(f"/api/sessions/{sid}")
+        assert r.status_code == 404 and "has ended" in r.json()["detail"] and "Broken pipe" in r.json()["detail"]
+        assert client.get("/api/health").status_code == 200
+    finally:
+        session._conn = real
+
+
 def test_a_closed_stream_is_noticed_while_nothing_flows(client):
     sid = new_session(client)
     client.post(f"/api/sessions/{sid}/control", json={"action": "pause"})

@@ -213,8 +213,13 @@ class RemoteSession:
         slot = [threading.Event(), None, None]
         self._pending[rid] = slot
         try:
-            with self._send_lock:
-                self._conn.send(("cmd", rid, action, args, entries))
+            try:
+                with self._send_lock:
+                    self._conn.send(("cmd", rid, action, args, entries))
+            except OSError as e:  # the process died before the reader noticed (BrokenPipeError)
+                self._reader.join(3.0)  # it records how the process ended (its exit code)
+                why = self.ended or f"the simulation process stopped ({e})"
+                raise SessionEnded(f"session {self.id!r} has ended: {why}") from e
             if not slot[0].wait(timeout):
                 raise TimeoutError(f"session did not answer {action!r} within {timeout:g} s")
         finally:
