@@ -404,3 +404,20 @@ def test_a_resumed_student_takes_the_configs_step_size(trained, tmp_path):
     state = torch.load(first.run_dir / "student_last.pt", map_location="cpu", weights_only=False)
     assert state["iteration"] == 2
     assert [g["lr"] for g in state["optimizer"]["param_groups"]] == [1e-4]
+
+
+def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
+    """A sitting cut off between checkpoints leaves CSV rows for lost iterations; the resumed run
+    must not repeat those sample counts (run summaries sum the iteration times)."""
+    import csv
+
+    from gmt_train.logging_utils import RunLog
+
+    (tmp_path / "progress.csv").write_text("samples,time/update_s\n100,1.0\n200,1.0\n300,1.0\n400,1.0\n")
+    log = RunLog(tmp_path, total=1000, start_done=200)  # the checkpoint was at 200 samples
+    log.write(300, {"time/update_s": 2.0})
+    log.close()
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    assert [(r["samples"], r["time/update_s"]) for r in rows] == [("100", "1.0"), ("200", "1.0"), ("300", "2.0")]
+    RunLog(tmp_path, total=1000, start_done=0).close()  # a fresh (not resumed) run starts a fresh log
+    assert list(csv.DictReader(open(tmp_path / "progress.csv"))) == []
