@@ -13,9 +13,15 @@ class RunLog:
         self.csv_path = run_dir / "progress.csv"
         self._fields: list[str] | None = None
         if self.csv_path.exists():
-            with open(self.csv_path) as f:
-                self._fields = next(csv.reader(f), None)
-            self._drop_rows_after(start_done)
+            with open(self.csv_path, newline="") as f:
+                header, *rows = list(csv.reader(f)) or [None]
+            self._fields = header
+            # A run resumes from its last checkpoint; rows logged after it belong to iterations whose
+            # training was lost, and would repeat sample counts and inflate the summed wall time.
+            kept = [r for r in rows if r and float(r[0]) <= start_done]
+            if len(kept) < len(rows):
+                with open(self.csv_path, "w", newline="") as f:
+                    csv.writer(f).writerows([header, *kept])
         try:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -24,18 +30,6 @@ class RunLog:
             self.tb = None
         self.total, self.start_done = total, start_done
         self.t0 = time.time()
-
-    def _drop_rows_after(self, done: int) -> None:
-        # A run resumes from its last checkpoint; rows logged after it belong to iterations whose
-        # training was lost, and would repeat sample counts and inflate the summed wall time.
-        with open(self.csv_path, newline="") as f:
-            rows = list(csv.reader(f))[1:]
-        kept = [r for r in rows if r and float(r[0]) <= done]
-        if len(kept) < len(rows) and self._fields:
-            with open(self.csv_path, "w", newline="") as f:
-                w = csv.writer(f)
-                w.writerow(self._fields)
-                w.writerows(kept)
 
     def write(self, step: int, row: dict[str, float]) -> None:
         if self.tb is not None:
