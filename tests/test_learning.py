@@ -56,7 +56,9 @@ def test_resume_continues_from_the_checkpoint(trained, capsys):
     longer = _build(RunConfig, {**cfg.to_dict(), "total_samples": cfg.total_samples + 32 * 16 * 2}, "test")
     more = train_teacher(longer, resume=True, quiet=False)
     assert more["iterations"] == result["iterations"] + 2
-    assert "resumed" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "resumed" in out and "curriculum starts over" not in out
+    assert "sampler" in torch.load(cfg.run_dir / "teacher_last.pt", weights_only=False)  # the whole curriculum
 
 
 def test_student_loss_falls_and_export_parity(trained, tmp_path):

@@ -277,3 +277,39 @@ def test_recut_keeps_levels_and_running_episodes_valid(motions):
     assert np.all(env.sub < env.sampler.num_subclips)
     assert np.all(env.sampler.clip[env.sub] == env.clip)
     assert env.sampler.c.max() <= 4.0 + 1e-9  # inherited, not restarted at 10
+
+
+def test_a_resumed_run_continues_the_sampling_curriculum(motions):
+    """The cut is random, so a fresh sampler rarely has the saved number of sub-clips: restoring only
+    the levels restarted the curriculum at 10 on resume (seen at 9.09 M samples in baseline8 `full`)."""
+    from gmt_play.motion import concatenate
+
+    long = concatenate([motions[1]] * 3, name="long_walk")
+    clips = [long, motions[0]]
+    saved = TrackingEnv(clips, replace(quiet(8, episode_s=0.2), seed=1))
+    saved.sampler.c[:] = np.linspace(1.0, 4.0, saved.sampler.num_subclips)
+    saved.sampler.e_max[:] = 0.1
+    hold = torch.zeros(8, 23)
+    for _ in range(10):
+        saved.step(hold)
+    state = saved.sampler.state_dict()
+
+    for seed in range(2, 8):  # a fresh env whose own random cut differs from the saved one
+        fresh = TrackingEnv(clips, replace(quiet(8, episode_s=0.2), seed=seed))
+        if not np.array_equal(fresh.sampler.start, state["start"]):
+            break
+    else:
+        pytest.fail("every seed cut the clip as the saved sampler did")
+    assert fresh.restore_sampler(state)
+    np.testing.assert_array_equal(fresh.sampler.c, state["c"])
+    np.testing.assert_array_equal(fresh.sampler.e_max, state["e_max"])
+    np.testing.assert_array_equal(fresh.sampler.start, state["start"])
+    assert fresh.sampler.c.max() < adaptive.C_START
+    assert np.all(fresh.sampler.clip[fresh.sub] == fresh.clip)  # every env restarted on the restored cut
+    # The same RNG too: the restored sampler drew for the 8 envs what the saved one draws next.
+    np.testing.assert_array_equal(fresh.sub, saved.sampler.sample(8))
+
+    other = TrackingEnv([motions[0]], quiet(8, episode_s=0.2))  # another data set: refused, unchanged
+    before = other.sampler.c.copy()
+    assert not other.restore_sampler(state)
+    np.testing.assert_array_equal(other.sampler.c, before)

@@ -86,9 +86,14 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         model.load_state_dict(state["model"])
         algo.load_optimizer(state["optimizer"], state["lr"])
         it, samples = state["iteration"], state["samples"]
-        env.sampler.c[:] = state["sampler_c"] if len(state["sampler_c"]) == env.sampler.num_subclips else env.sampler.c
+        # Older checkpoints kept only the levels (`sampler_c`); a curriculum not restored starts over.
+        restored = env.restore_sampler(state["sampler"] if "sampler" in state else {"c": state["sampler_c"]})
+        obs = env.get_observations()
         if not quiet:
             print(f"resumed {ckpt} at iteration {it}, {samples / 1e6:.2f}M samples", flush=True)
+            if not restored:
+                print("warning: the checkpoint's Adaptive Sampling state does not fit this run's clips "
+                      "(or predates saving it whole); the curriculum starts over", flush=True)  # fmt: skip
     algo.project_std()  # a cap set on a resumed run applies from its first rollout
     log = RunLog(run, cfg.total_samples, samples)
     n, T = env.num_envs, cfg.ppo.steps_per_env
@@ -154,9 +159,9 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
                                   f"len {row.get('episode/length', float('nan')):.0f} | update {t_update:.2f}s")  # fmt: skip
         if it % cfg.checkpoint_every == 0 or samples >= cfg.total_samples:
             save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it,
-                 samples=samples, sampler_c=env.sampler.c.copy(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+                 samples=samples, sampler=env.sampler.state_dict(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
     save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it, samples=samples,
-         sampler_c=env.sampler.c.copy(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+         sampler=env.sampler.state_dict(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
     log.close()
     return {"iterations": it, "samples": samples, "last_eval": last_eval,
             "return": float(np.mean(finished_ret[-200:])) if finished_ret else float("nan")}  # fmt: skip

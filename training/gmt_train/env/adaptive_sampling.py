@@ -91,6 +91,34 @@ class AdaptiveSampler:
         self.c, self.e_max = c, e_max
         self.cuts = getattr(self, "cuts", 0) + 1
 
+    def state_dict(self) -> dict:
+        """The whole curriculum (cut, levels, latest errors, RNG), so a resumed run continues it."""
+        return {"clip": self.clip.copy(), "start": self.start.copy(), "end": self.end.copy(), "c": self.c.copy(),
+                "e_max": self.e_max.copy(), "resets": self.resets, "cuts": self.cuts,
+                "rng": self.rng.bit_generator.state}  # fmt: skip
+
+    def load_state_dict(self, state: dict) -> bool:
+        """Continue a saved curriculum; False (nothing changed) when it was made for other clips.
+
+        Checkpoints before the whole state was saved hold only the levels `c`: they are restored when
+        the fresh cut happens to have as many sub-clips (the cut is random, so usually it does not)."""
+        if "clip" not in state:
+            c = np.asarray(state["c"], dtype=np.float64)
+            if len(c) != self.num_subclips:
+                return False
+            self.c = c.copy()
+            return True
+        clip, end = np.asarray(state["clip"], dtype=np.int64), np.asarray(state["end"], dtype=np.float64)
+        # Another data set: sub-clips would point at clips that are not there or are shorter.
+        if len(clip) == 0 or clip.max() >= len(self.durations) or np.any(end > self.durations[clip] + 1e-6):
+            return False
+        self.clip, self.start, self.end = clip.copy(), np.asarray(state["start"], dtype=np.float64).copy(), end.copy()
+        self.c = np.asarray(state["c"], dtype=np.float64).copy()
+        self.e_max = np.asarray(state["e_max"], dtype=np.float64).copy()
+        self.resets, self.cuts = int(state["resets"]), int(state["cuts"])
+        self.rng.bit_generator.state = state["rng"]
+        return True
+
     @property
     def num_subclips(self) -> int:
         return len(self.clip)

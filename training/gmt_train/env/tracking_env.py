@@ -167,6 +167,15 @@ class TrackingEnv(_VecEnvBase):
         self.next_push[ids] = r.push_interval_s * self.rng.uniform(0.5, 1.5, size=k)
         self._refresh_sensors(ids)
 
+    def restore_sampler(self, state: dict) -> bool:
+        """Continue a checkpoint's Adaptive Sampling curriculum: every env restarts on a sub-clip drawn
+        from it (the episodes begun at construction were drawn from a fresh one). False: not restored."""
+        if not self.sampler.load_state_dict(state):
+            return False
+        self.reset_envs(np.arange(self.num_envs))
+        self._obs = self._observations()
+        return True
+
     def _refresh_sensors(self, ids: np.ndarray) -> None:
         """Sensors for freshly reset states: one kinematics pass per reset env (resets are a few a step)."""
         d = self.datas[0]
