@@ -95,6 +95,11 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
                 print("warning: the checkpoint's Adaptive Sampling state does not fit this run's clips "
                       "(or predates saving it whole); the curriculum starts over", flush=True)  # fmt: skip
     algo.project_std()  # a cap set on a resumed run applies from its first rollout
+
+    def checkpoint() -> None:
+        save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it, samples=samples,
+             sampler=env.sampler.state_dict(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+
     log = RunLog(run, cfg.total_samples, samples)
     n, T = env.num_envs, cfg.ppo.steps_per_env
     ep_ret = np.zeros(n)
@@ -158,10 +163,8 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
             log.progress(samples, f"it {it} | return {row.get('episode/return', float('nan')):.1f} | "
                                   f"len {row.get('episode/length', float('nan')):.0f} | update {t_update:.2f}s")  # fmt: skip
         if it % cfg.checkpoint_every == 0 or samples >= cfg.total_samples:
-            save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it,
-                 samples=samples, sampler=env.sampler.state_dict(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
-    save(ckpt, model=model.state_dict(), optimizer=algo.opt.state_dict(), lr=algo.lr, iteration=it, samples=samples,
-         sampler=env.sampler.state_dict(), model_config=mcfg.to_dict(), run_config=cfg.to_dict())  # fmt: skip
+            checkpoint()
+    checkpoint()
     log.close()
     return {"iterations": it, "samples": samples, "last_eval": last_eval,
             "return": float(np.mean(finished_ret[-200:])) if finished_ret else float("nan")}  # fmt: skip
