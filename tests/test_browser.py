@@ -215,7 +215,13 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
     a = _view_pixels(page, ARTIFACTS / "playground-view-a.png")
     page.click("#play")
     _wait_running(page)
-    time.sleep(3.0)
+    # Wait on simulated time, not wall time: on a busy machine the loop runs behind the clock.
+    page.wait_for_function(
+        "t => Number(document.getElementById('motion-time').textContent) > t + 0.25"
+        " || !document.getElementById('status').textContent.startsWith('running')",
+        arg=t_a,
+        timeout=60_000,
+    )
     page.click("#pause")
     _wait_paused(page)
     t_b = float(_text(page, "#motion-time"))
