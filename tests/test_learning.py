@@ -423,3 +423,24 @@ def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
     assert [(r["samples"], r["time/update_s"]) for r in rows] == [("100", "1.0"), ("200", "1.0"), ("300", "2.0")]
     RunLog(tmp_path, total=1000, start_done=0).close()  # a fresh (not resumed) run starts a fresh log
     assert list(csv.DictReader(open(tmp_path / "progress.csv"))) == []
+
+
+def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
+    from gmt_train.ablate import seed_runs, seeds_table
+
+    def save(prefix, variant, squat, mpjpe):
+        clips = [{"clip": "walk", "success": 1.0, "completion": 1.0},
+                 {"clip": "squat", "success": float(squat == 1.0), "completion": squat}]  # fmt: skip
+        agg = {"E_mpkpe": 1000 * mpjpe, "E_mpjpe": mpjpe, "E_vel": 0.2, "E_yaw_vel": 0.5, "completion": (1 + squat) / 2}
+        d = tmp_path / f"{prefix}_ablate_{variant}"
+        d.mkdir()
+        (d / "ablate_eval.json").write_text(json.dumps({"samples": 12_600_000, "aggregate": agg, "clips": clips}))
+
+    save("s1", "full", 1.0, 0.08), save("s2", "full", 0.5, 0.10)
+    save("s1", "plain_ppo", 1.0, 0.12), save("s2", "plain_ppo", 1.0, 0.14)
+    text = seeds_table(seed_runs(tmp_path, ["s1", "s2"], ["full", "plain_ppo"]))
+    assert "| full | 12.60M/12.60M | 90.0 (80.0-100.0) | 0.0900 (0.0800-0.1000) |" in text
+    assert "| 88% (75%-100%) | 2/2, 1/2 |" in text and "| 100% (100%-100%) | 2/2, 2/2 |" in text
+    assert "| squat | 100% / 50% | 100% / 100% |" in text
+    with pytest.raises(FileNotFoundError, match="s3_ablate_full.*variant 'full'"):
+        seed_runs(tmp_path, ["s3"], ["full"])

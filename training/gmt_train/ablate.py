@@ -90,6 +90,56 @@ def table(rows: list[dict], samples: int, clips: int) -> str:
     return "\n".join(lines)
 
 
+METRICS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "completion")
+
+
+def seed_runs(runs_root: Path, prefixes: list[str], names: list[str]) -> dict[str, list[dict]]:
+    """Each variant's saved evaluations (ablate_eval.json), one per seed prefix, in prefix order."""
+    out: dict[str, list[dict]] = {}
+    for name in names:
+        out[name] = []
+        for prefix in prefixes:
+            path = runs_root / f"{prefix}_ablate_{name}" / "ablate_eval.json"
+            if not path.is_file():
+                raise FileNotFoundError(f"{path}: no ablation evaluation for variant {name!r} of run {prefix!r}")
+            out[name].append({"prefix": prefix, **json.loads(path.read_text())})
+    return out
+
+
+def seeds_table(runs: dict[str, list[dict]]) -> str:
+    """Mean over seeds with the min-max spread, so one lucky or unlucky seed cannot carry the verdict."""
+    import numpy as np
+
+    n = {len(v) for v in runs.values()}.pop()
+    lines = [f"Ablation over {n} seed{'s' * (n > 1)}: mean (min-max); clips completed listed per seed",
+             "| variant | samples | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    fmt = {"E_mpkpe": ".1f", "E_mpjpe": ".4f", "E_vel": ".3f", "E_yaw_vel": ".3f", "completion": ".0%"}
+    for name, evs in runs.items():
+        cells = []
+        for m in METRICS:
+            v = np.array([e["aggregate"][m] for e in evs])
+            f = fmt[m]
+            cells.append(f"{v.mean():{f}} ({v.min():{f}}-{v.max():{f}})")
+        done = ", ".join(f"{sum(c['success'] > 0 for c in e['clips'])}/{len(e['clips'])}" for e in evs)
+        samples = "/".join(f"{e['samples'] / 1e6:.2f}M" for e in evs)
+        lines.append(f"| {name} | {samples} | " + " | ".join(cells) + f" | {done} |")
+    first = next(iter(runs.values()))[0]["clips"]
+    lines += ["", "| clip (completion per seed) | " + " | ".join(runs) + " |", "|---" * (len(runs) + 1) + "|"]
+    for i, clip in enumerate(c["clip"] for c in first):
+        cells = [" / ".join(f"{e['clips'][i]['completion']:.0%}" for e in evs) for evs in runs.values()]
+        lines.append(f"| {clip} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def summary_main(args) -> int:
+    text = seeds_table(seed_runs(Path(args.runs_root), args.prefixes, args.only))
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
 def main(args) -> int:
     base = load_run_config(args.config)
     rows = run(base, args.samples, args.only)
