@@ -181,6 +181,13 @@ def test_adaptive_sampling_formulas():
     )
     assert np.allclose(uniform.probabilities(), 1 / uniform.num_subclips)
     assert set(s.stats()) >= {"entropy", "top", "mean_level"}
+    # A raised floor for mastered clips: the threshold still starts at E_HIGH and ends at e_low.
+    assert s.thresholds(np.array([0, 1])) == pytest.approx([0.25, 0.6])
+    floor = adaptive.AdaptiveSampler(
+        np.array([5.0, 23.0]), adaptive.SamplingConfig(e_low=0.45), np.random.default_rng(0)
+    )
+    floor.c[0] = 1.0
+    assert floor.thresholds(np.array([0, 1])) == pytest.approx([0.45, 0.6])
 
 
 def test_student_observation_matches_the_runtime_spec(motions):

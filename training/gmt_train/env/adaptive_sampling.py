@@ -24,14 +24,17 @@ class SamplingConfig:
     max_len: float = 10.0
     max_offset: float = 2.0
     recut_every: int = 20000  # episode resets between re-cuts
+    # Termination threshold of a mastered sub-clip (the paper's 0.25 m). Raising it toward E_HIGH
+    # keeps training on states with larger errors, from which the policy must learn to recover.
+    e_low: float = E_LOW
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def error_threshold(c: np.ndarray) -> np.ndarray:
-    """E_i from the completion level (0.6 m at c = 10, 0.25 m at c = 1)."""
-    return E_LOW * np.exp((np.asarray(c) - 1.0) / (C_START - 1.0) * np.log(E_HIGH / E_LOW))
+def error_threshold(c: np.ndarray, e_low: float = E_LOW) -> np.ndarray:
+    """E_i from the completion level (0.6 m at c = 10, e_low, by default 0.25 m, at c = 1)."""
+    return e_low * np.exp((np.asarray(c) - 1.0) / (C_START - 1.0) * np.log(E_HIGH / e_low))
 
 
 def sampling_level(c: np.ndarray, e_max: np.ndarray) -> np.ndarray:
@@ -133,7 +136,7 @@ class AdaptiveSampler:
     def thresholds(self, sub: np.ndarray) -> np.ndarray:
         if not self.config.adaptive:
             return np.full(np.shape(sub), E_HIGH)
-        return error_threshold(self.c[sub])
+        return error_threshold(self.c[sub], self.config.e_low)
 
     def sample(self, n: int) -> np.ndarray:
         self.resets += n
