@@ -156,9 +156,10 @@ def test_ablation_table_shows_clips_completed_and_where_each_variant_fell():
                 "completed": sum(c == 1.0 for c, _ in per_clip.values()), "clips": 2, "params": 1000, "wall_s": 600,
                 "paper_E_mpkpe": None, "per_clip": per_clip}  # fmt: skip
 
-    text = table([row("full", 1.0), row("plain_ppo", 0.67)], 12_600_000, 2)
+    perturbed = {"perturbed_completion": 0.9, "perturbed_success": 0.75, "rollouts": 8}
+    text = table([row("full", 1.0) | perturbed, row("plain_ppo", 0.67)], 12_600_000, 2)
     assert "12.60M samples" in text and "| full | 50.0 | 0.0800 |" in text
-    assert "| 2/2 |" in text and "| 1/2 |" in text
+    assert "| 2/2 | 90%, 75% (8 per clip) |" in text and "| 1/2 | — |" in text
     assert "| squat | 100% (0.120 rad) | 67% (0.120 rad) |" in text
 
 
@@ -432,15 +433,40 @@ def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
         clips = [{"clip": "walk", "success": 1.0, "completion": 1.0},
                  {"clip": "squat", "success": float(squat == 1.0), "completion": squat}]  # fmt: skip
         agg = {"E_mpkpe": 1000 * mpjpe, "E_mpjpe": mpjpe, "E_vel": 0.2, "E_yaw_vel": 0.5, "completion": (1 + squat) / 2}
+        perturbed = {"aggregate": {"completion": squat, "success": squat / 2}}
         d = tmp_path / f"{prefix}_ablate_{variant}"
         d.mkdir()
-        (d / "ablate_eval.json").write_text(json.dumps({"samples": 12_600_000, "aggregate": agg, "clips": clips}))
+        ev = {"samples": 12_600_000, "aggregate": agg, "clips": clips}
+        if prefix == "s1":  # seed 2 evaluated before perturbed starts existed: those cells average seed 1
+            ev["perturbed"] = perturbed
+        (d / "ablate_eval.json").write_text(json.dumps(ev))
 
     save("s1", "full", 1.0, 0.08), save("s2", "full", 0.5, 0.10)
     save("s1", "plain_ppo", 1.0, 0.12), save("s2", "plain_ppo", 1.0, 0.14)
     text = seeds_table(seed_runs(tmp_path, ["s1", "s2"], ["full", "plain_ppo"]))
     assert "| full | 12.60M/12.60M | 90.0 (80.0-100.0) | 0.0900 (0.0800-0.1000) |" in text
-    assert "| 88% (75%-100%) | 2/2, 1/2 |" in text and "| 100% (100%-100%) | 2/2, 2/2 |" in text
+    assert "| 88% (75%-100%) | 2/2, 1/2 | 100% (100%-100%) | 50% (50%-50%) |" in text
+    assert "| 100% (100%-100%) | 2/2, 2/2 |" in text
     assert "| squat | 100% / 50% | 100% / 100% |" in text
     with pytest.raises(FileNotFoundError, match="s3_ablate_full.*variant 'full'"):
         seed_runs(tmp_path, ["s3"], ["full"])
+
+
+def test_evaluation_over_perturbed_starts(trained):
+    """rollouts=1 is the clean, repeatable rollout; rollouts=K averages K noisy starts per clip."""
+    from gmt_train.distill import load_teacher
+    from gmt_train.evaluate import evaluate
+    from gmt_train.train import split_data
+
+    cfg, _ = trained
+    model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()
+    clips = split_data(cfg)[0][:2]
+    clean = [evaluate(model.mean, clips, cfg.env, "teacher", 1.0) for _ in range(2)]
+    assert clean[0] == clean[1]
+    noisy = evaluate(model.mean, clips, cfg.env, "teacher", 1.0, rollouts=3)
+    assert [c["clip"] for c in noisy["clips"]] == [c["clip"] for c in clean[0]["clips"]]
+    assert all(c["rollouts"] == 3 and 0.0 <= c["completion"] <= 1.0 for c in noisy["clips"])
+    # The starts differ from the clean one, so the errors do (and stay finite).
+    assert noisy["aggregate"]["E_mpjpe"] != clean[0]["aggregate"]["E_mpjpe"]
+    assert np.isfinite(noisy["aggregate"]["E_mpkpe"])
+    assert evaluate(model.mean, clips, cfg.env, "teacher", 1.0, rollouts=3) == noisy  # seeded

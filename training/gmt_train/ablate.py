@@ -40,7 +40,7 @@ def variants(base: RunConfig) -> dict[str, RunConfig]:
     }
 
 
-def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[dict]:
+def run(base: RunConfig, samples: int, only: list[str] | None = None, rollouts: int = 8) -> list[dict]:
     from gmt_train.card import run_summary
     from gmt_train.distill import load_teacher
     from gmt_train.evaluate import evaluate
@@ -58,12 +58,16 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None) -> list[di
         model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)
         ev = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds)
+        if rollouts > 1:  # the clean rollout alone is chaotic: completion over perturbed starts too
+            ev["perturbed"] = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds, rollouts=rollouts)
         # Per clip (which clips fell, and where) next to the checkpoint it measured.
         (cfg.run_dir / "ablate_eval.json").write_text(json.dumps({"samples": out["samples"], **ev}, indent=1))
+        perturbed = ev.get("perturbed", {}).get("aggregate", {})
         rows.append({"variant": name, "samples": out["samples"], "wall_s": wall, "params": n_params(model), **ev["aggregate"],
                      "completed": sum(c["success"] > 0 for c in ev["clips"]), "clips": len(ev["clips"]),
                      "per_clip": {c["clip"]: (c["completion"], c["E_mpjpe"]) for c in ev["clips"]},
-                     "paper_E_mpkpe": PAPER[name]})  # fmt: skip
+                     "paper_E_mpkpe": PAPER[name], "rollouts": rollouts,
+                     "perturbed_completion": perturbed.get("completion"), "perturbed_success": perturbed.get("success")})  # fmt: skip
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -75,12 +79,14 @@ def n_params(model) -> int:
 def table(rows: list[dict], samples: int, clips: int) -> str:
     lines = [f"Ablation at {samples / 1e6:.2f}M samples per variant, {clips} training clips, evaluated from each clip's start",
              "| variant | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed | "
-             "actor params | wall (min) | paper E_mpkpe (AMASS-test) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "perturbed starts: completion, runs completed | actor params | wall (min) | paper E_mpkpe (AMASS-test) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         paper = "—" if r["paper_E_mpkpe"] is None else f"{r['paper_E_mpkpe']:.2f}"
+        pert = "—" if r.get("perturbed_completion") is None else \
+            f"{r['perturbed_completion']:.0%}, {r['perturbed_success']:.0%} ({r['rollouts']} per clip)"  # fmt: skip
         lines.append(f"| {r['variant']} | {r['E_mpkpe']:.1f} | {r['E_mpjpe']:.4f} | {r['E_vel']:.3f} | {r['E_yaw_vel']:.3f} | "
-                     f"{r['completion']:.0%} | {r['completed']}/{r['clips']} | {r['params']:,} | {r['wall_s'] / 60:.1f} | {paper} |")  # fmt: skip
+                     f"{r['completion']:.0%} | {r['completed']}/{r['clips']} | {pert} | {r['params']:,} | {r['wall_s'] / 60:.1f} | {paper} |")  # fmt: skip
     clip_names = list(rows[0].get("per_clip", {})) if rows else []
     if clip_names:  # where each variant fell: completion (and joint error) per clip
         lines += ["", "| clip | " + " | ".join(r["variant"] for r in rows) + " |", "|---" * (len(rows) + 1) + "|"]
@@ -112,8 +118,9 @@ def seeds_table(runs: dict[str, list[dict]]) -> str:
 
     n = {len(v) for v in runs.values()}.pop()
     lines = [f"Ablation over {n} seed{'s' * (n > 1)}: mean (min-max); clips completed listed per seed",
-             "| variant | samples | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| variant | samples | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed | "
+             "perturbed starts: completion | runs completed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     fmt = {"E_mpkpe": ".1f", "E_mpjpe": ".4f", "E_vel": ".3f", "E_yaw_vel": ".3f", "completion": ".0%"}
     for name, evs in runs.items():
         cells = []
@@ -123,7 +130,12 @@ def seeds_table(runs: dict[str, list[dict]]) -> str:
             cells.append(f"{v.mean():{f}} ({v.min():{f}}-{v.max():{f}})")
         done = ", ".join(f"{sum(c['success'] > 0 for c in e['clips'])}/{len(e['clips'])}" for e in evs)
         samples = "/".join(f"{e['samples'] / 1e6:.2f}M" for e in evs)
-        lines.append(f"| {name} | {samples} | " + " | ".join(cells) + f" | {done} |")
+        for m in ("completion", "success"):  # over K perturbed starts per clip, where evaluated
+            v = np.array([e["perturbed"]["aggregate"][m] if "perturbed" in e else np.nan for e in evs])
+            cells.append("—" if np.isnan(v).all() else f"{np.nanmean(v):.0%} ({np.nanmin(v):.0%}-{np.nanmax(v):.0%})")
+        lines.append(
+            f"| {name} | {samples} | " + " | ".join(cells[:5]) + f" | {done} | " + " | ".join(cells[5:]) + " |"
+        )
     first = next(iter(runs.values()))[0]["clips"]
     lines += ["", "| clip (completion per seed) | " + " | ".join(runs) + " |", "|---" * (len(runs) + 1) + "|"]
     for i, clip in enumerate(c["clip"] for c in first):
@@ -142,7 +154,7 @@ def summary_main(args) -> int:
 
 def main(args) -> int:
     base = load_run_config(args.config)
-    rows = run(base, args.samples, args.only)
+    rows = run(base, args.samples, args.only, args.rollouts)
     from gmt_train.train import split_data
 
     text = table(rows, args.samples, len(split_data(base)[0]))

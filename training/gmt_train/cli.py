@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--samples", type=int, default=2_000_000, help="samples per variant")
     ab.add_argument("--only", nargs="*", default=None, help="variant names to run")
     ab.add_argument("--out", default=None, help="also write the table (markdown) here")
+    ab.add_argument(
+        "--rollouts", type=int, default=8, help="also evaluate this many perturbed starts per clip (1: off)"
+    )
     ab.set_defaults(func=lambda a: __import__("gmt_train.ablate", fromlist=["main"]).main(a))
     su = sub.add_parser("ablate-summary", help="ablation variants over several seeds: mean and spread")
     su.add_argument("prefixes", nargs="+", help="run names of the seeds' base configs, e.g. baseline8 baseline8s2")

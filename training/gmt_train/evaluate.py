@@ -14,18 +14,31 @@ from gmt_train.env.config import EnvConfig, RandomizationConfig
 from gmt_train.env.tracking_env import TrackingEnv
 
 
-def evaluate(policy_fn, motions, env_cfg: EnvConfig, group: str, seconds: float = 10.0) -> dict:
-    """Run each clip once; policy_fn(obs_group_tensor) -> action means. Returns runtime metrics."""
+def evaluate(policy_fn, motions, env_cfg: EnvConfig, group: str, seconds: float = 10.0, rollouts: int = 1,
+             seed: int = 0) -> dict:  # fmt: skip
+    """Run each clip from its start; policy_fn(obs_group_tensor) -> action means. Returns runtime metrics.
+
+    rollouts=1: one clean rollout per clip (no start noise), the issue's "completed from the first
+    frame". rollouts=K>1: K rollouts per clip from starts perturbed by the training env's
+    reference-state-init noise (joints, root x-y; `seed`), because one rollout per clip makes
+    completion a coarse number (a 1 M-sample continuation of one run moved walk_stand from 41 % to
+    100 % and J_Dance18_TikTok from 100 % to 42 %). Per clip, completion and success are then means
+    over the K rollouts and errors means over every tracked frame.
+    """
     from gmt_train.env.adaptive_sampling import SamplingConfig
 
     n = len(motions)
-    cfg = replace(env_cfg, num_envs=n, randomization=RandomizationConfig.off(), init_noise_joint=0.0,
-                  init_noise_root_xy=0.0, episode_s=seconds, sampling=SamplingConfig(adaptive=False, max_len=1e9))  # fmt: skip
+    noise = {} if rollouts > 1 else {"init_noise_joint": 0.0, "init_noise_root_xy": 0.0}
+    cfg = replace(env_cfg, num_envs=n * rollouts, randomization=RandomizationConfig.off(), episode_s=seconds,
+                  sampling=SamplingConfig(adaptive=False, max_len=1e9), seed=seed, **noise)  # fmt: skip
     env = TrackingEnv(motions, cfg)
-    env.reset_envs(np.arange(n), sub=np.arange(n))  # one env per clip from its start (uncut: sub-clip i = clip i)
-    alive = np.ones(n, dtype=bool)
-    steps = np.zeros(n, dtype=int)
-    errs = {k: [[] for _ in range(n)] for k in ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")}
+    clip = np.tile(np.arange(n), rollouts)
+    env.reset_envs(np.arange(n * rollouts), sub=clip)  # uncut: sub-clip i = clip i, from its start
+    alive = np.ones(n * rollouts, dtype=bool)
+    steps = np.zeros(n * rollouts, dtype=int)
+    failed = np.zeros(n * rollouts, dtype=bool)
+    names = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
+    sums = {k: np.zeros(n * rollouts) for k in names}  # summed over the frames each env tracked
     horizon = (env.t_end - env.t0) / cfg.control_dt
     obs = env.get_observations()
     for _ in range(int(np.ceil(horizon.max()))):
@@ -37,24 +50,26 @@ def evaluate(policy_fn, motions, env_cfg: EnvConfig, group: str, seconds: float 
                         q[:, env.qadr], ref.joint_pos, env.qvel[:, :3], ref.root_lin_vel,
                         quat.rotate(q[:, 3:7], env.qvel[:, 3:6])[:, 2],
                         quat.rotate_inv(quat.yaw_quat(ref.root_quat_wxyz), ref.root_ang_vel)[:, 2])  # fmt: skip
-        for k in errs:
-            for i in np.nonzero(alive)[0]:
-                errs[k][i].append(float(getattr(e, k)[i]))
+        for k in names:
+            sums[k] += np.where(alive, getattr(e, k), 0.0)
         obs, _, dones, extras = env.step(a)
         d = dones.numpy() & alive
-        failed = d & ~extras["time_outs"].numpy()
+        failed |= d & ~extras["time_outs"].numpy()
         steps[alive] += 1
         alive &= ~d
-        for i in np.nonzero(failed)[0]:
-            steps[i] = -steps[i]  # mark failure
         if not alive.any():
             break
+    completion = np.minimum(1.0, steps / np.maximum(horizon, 1))
+    success = ~failed & (steps >= horizon - 1)
     clips = []
     for i, m in enumerate(motions):
-        done = abs(steps[i])
-        clips.append({"clip": m.name, "success": float(steps[i] >= 0 and done >= horizon[i] - 1),
-                      "completion": min(1.0, done / max(horizon[i], 1)),
-                      **{k: float(np.mean(v[i])) if v[i] else float("nan") for k, v in errs.items()}})  # fmt: skip
+        mine = clip == i
+        frames = steps[mine].sum()
+        clips.append({"clip": m.name, "success": float(success[mine].mean()), "completion": float(completion[mine].mean()),
+                      **{k: float(v[mine].sum() / frames) if frames else float("nan") for k, v in sums.items()}})  # fmt: skip
+    if rollouts > 1:
+        for c in clips:
+            c["rollouts"] = rollouts
     agg = {
         k: float(np.nanmean([c[k] for c in clips]))
         for k in ("success", "completion", "E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel")
