@@ -205,12 +205,18 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
     page.wait_for_function("document.getElementById('speed-value').textContent.startsWith('0.10')")
     page.select_option("#motion-select", _motion_id(page, "arm_circles"))
     page.wait_for_function("document.getElementById('motion-name').textContent === 'arm_circles'")
-    page.click("#reset")  # from the start of the clip, playing
-    page.wait_for_function("Number(document.getElementById('motion-time').textContent) < 0.6")
-    _wait_running(page)
-    page.click("#pause")
-    _wait_paused(page)
-    t_a = float(_text(page, "#motion-time"))
+    # The first pause must land well before the fall, leaving time to run on: on a slow page it
+    # can land late (seen at 1.3 s, 0.2 s before the fall), so start over when it does.
+    for _ in range(3):
+        page.click("#reset")  # from the start of the clip, playing
+        page.wait_for_function("Number(document.getElementById('motion-time').textContent) < 0.6")
+        _wait_running(page)
+        page.click("#pause")
+        _wait_paused(page)
+        t_a = float(_text(page, "#motion-time"))
+        if t_a < 0.8:
+            break
+    assert t_a < 0.8, f"could not pause before t = 0.8 s in three tries (last at {t_a} s)"
     time.sleep(1.0)  # the renderer catches up with the paused scene
     a = _view_pixels(page, ARTIFACTS / "playground-view-a.png")
     page.click("#play")
