@@ -58,7 +58,7 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None, rollouts: 
         model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)
         ev = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds)
-        if rollouts > 1:  # the clean rollout alone is chaotic: completion over perturbed starts too
+        if rollouts > 1:  # one clean rollout per clip is a coarse completion: perturbed starts too
             ev["perturbed"] = evaluate(model.mean, train, cfg.env, "teacher", cfg.eval_seconds, rollouts=rollouts)
         # Per clip (which clips fell, and where) next to the checkpoint it measured.
         (cfg.run_dir / "ablate_eval.json").write_text(json.dumps({"samples": out["samples"], **ev}, indent=1))
