@@ -144,12 +144,15 @@ def seeds_table(runs: dict[str, list[dict]]) -> str:
     return "\n".join(lines)
 
 
-def summary_main(args) -> int:
-    text = seeds_table(seed_runs(Path(args.runs_root), args.prefixes, args.only))
+def _emit(text: str, out: str | None) -> int:
     print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
+    if out:
+        Path(out).write_text(text + "\n")
     return 0
+
+
+def summary_main(args) -> int:
+    return _emit(seeds_table(seed_runs(Path(args.runs_root), args.prefixes, args.only)), args.out)
 
 
 def main(args) -> int:
@@ -157,8 +160,4 @@ def main(args) -> int:
     rows = run(base, args.samples, args.only, args.rollouts)
     from gmt_train.train import split_data
 
-    text = table(rows, args.samples, len(split_data(base)[0]))
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
-    return 0
+    return _emit(table(rows, args.samples, len(split_data(base)[0])), args.out)
