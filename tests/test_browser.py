@@ -174,14 +174,22 @@ def _hide_viser_notifications(page) -> None:
     frame.add_style_tag(content=".mantine-Notifications-root { display: none !important; }")
 
 
+# Poll on a timer, not on animation frames (Playwright's default): while the software-rendered view
+# animates, frames come seconds apart, and at 0.1x a 4 s late poll is 0.4 s of simulated time.
+POLL_MS = 50
+
+
 def _wait_paused(page) -> None:
-    page.wait_for_function("/paused|failed|finished/.test(document.getElementById('status').textContent)")
+    page.wait_for_function(
+        "/paused|failed|finished/.test(document.getElementById('status').textContent)", polling=POLL_MS
+    )
 
 
 def _wait_running(page) -> None:
     page.wait_for_function(
         "document.getElementById('status').textContent.startsWith('running')"
-        " && Number(document.getElementById('msg-rate').textContent) > 0"
+        " && Number(document.getElementById('msg-rate').textContent) > 0",
+        polling=POLL_MS,
     )
 
 
@@ -208,13 +216,14 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
     # The first pause must land well before the fall, leaving time to run on: on a slow page it
     # can land late (seen at 1.3 s, 0.2 s before the fall; 1.04 s three times in a row), so start
     # over when it leaves under 0.3 s.
-    for _ in range(3):
+    for attempt in range(3):
         page.click("#reset")  # from the start of the clip, playing
-        page.wait_for_function("Number(document.getElementById('motion-time').textContent) < 0.6")
+        page.wait_for_function("Number(document.getElementById('motion-time').textContent) < 0.6", polling=POLL_MS)
         _wait_running(page)
         page.click("#pause")
         _wait_paused(page)
         t_a = float(_text(page, "#motion-time"))
+        print(f"first pause, try {attempt + 1}: t = {t_a} s")
         if t_a < 1.2:
             break
     assert t_a < 1.2, f"could not pause before t = 1.2 s in three tries (last at {t_a} s)"
@@ -228,6 +237,7 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
         " || !document.getElementById('status').textContent.startsWith('running')",
         arg=t_a,
         timeout=60_000,
+        polling=POLL_MS,
     )
     page.click("#pause")
     _wait_paused(page)
