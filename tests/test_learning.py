@@ -427,7 +427,7 @@ def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
 
 
 def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
-    from gmt_train.ablate import seed_runs, seeds_table
+    from gmt_train.ablate import named_runs, seed_runs, seeds_table
 
     def save(prefix, variant, squat, mpjpe):
         clips = [{"clip": "walk", "success": 1.0, "completion": 1.0},
@@ -450,6 +450,18 @@ def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
     assert "| squat | 100% / 50% | 100% / 100% |" in text
     with pytest.raises(FileNotFoundError, match="s3_ablate_full.*variant 'full'"):
         seed_runs(tmp_path, ["s3"], ["full"])
+
+    # Extra rows from named runs (another config's run), one seed beside two: counted per row.
+    save("e60", "full", 0.25, 0.06)
+    runs = seed_runs(tmp_path, ["s1", "s2"], ["plain_ppo"]) | named_runs(tmp_path, ["full e60=e60_ablate_full"])
+    text = seeds_table(runs)
+    assert text.startswith("Ablation over 1-2 seeds per row")
+    assert "| full e60 | 12.60M | 60.0 (60.0-60.0) |" in text
+    assert "| squat | 100% / 100% | 25% |" in text
+    with pytest.raises(ValueError, match="expected LABEL=RUN"):
+        named_runs(tmp_path, ["e60_ablate_full"])
+    with pytest.raises(FileNotFoundError, match="nope.*row 'x'"):
+        named_runs(tmp_path, ["x=nope"])
 
 
 def test_evaluation_over_perturbed_starts(trained):

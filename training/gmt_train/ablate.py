@@ -112,12 +112,34 @@ def seed_runs(runs_root: Path, prefixes: list[str], names: list[str]) -> dict[st
     return out
 
 
+def named_runs(runs_root: Path, rows: list[str]) -> dict[str, list[dict]]:
+    """Rows given as LABEL=RUN[,RUN...] (run folder names, one per seed): runs of different configs
+    (e.g. a variant with one setting changed) in the same table as the ablation's own."""
+    out: dict[str, list[dict]] = {}
+    for row in rows:
+        label, sep, names = row.partition("=")
+        if not sep or not label or not names:
+            raise ValueError(
+                f"--row {row!r}: expected LABEL=RUN[,RUN...], e.g. 'full e_low 0.6=baseline8e60_ablate_full'"
+            )
+        out[label] = []
+        for name in names.split(","):
+            path = runs_root / name / "ablate_eval.json"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"{path}: no ablation evaluation for row {label!r} (run `gmt-train ablate` first)"
+                )
+            out[label].append({"prefix": name, **json.loads(path.read_text())})
+    return out
+
+
 def seeds_table(runs: dict[str, list[dict]]) -> str:
     """Mean over seeds with the min-max spread, so one lucky or unlucky seed cannot carry the verdict."""
     import numpy as np
 
-    n = {len(v) for v in runs.values()}.pop()
-    lines = [f"Ablation over {n} seed{'s' * (n > 1)}: mean (min-max); clips completed listed per seed",
+    counts = sorted({len(v) for v in runs.values()})
+    n = "-".join(map(str, counts))
+    lines = [f"Ablation over {n} seed{'s' * (counts[-1] > 1)} per row: mean (min-max); clips completed listed per seed",
              "| variant | samples | E_mpkpe (mm) | E_mpjpe (rad) | E_vel (m/s) | E_yaw_vel (rad/s) | completion | clips completed | "
              "perturbed starts: completion | runs completed |",
              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -138,8 +160,9 @@ def seeds_table(runs: dict[str, list[dict]]) -> str:
         )
     first = next(iter(runs.values()))[0]["clips"]
     lines += ["", "| clip (completion per seed) | " + " | ".join(runs) + " |", "|---" * (len(runs) + 1) + "|"]
-    for i, clip in enumerate(c["clip"] for c in first):
-        cells = [" / ".join(f"{e['clips'][i]['completion']:.0%}" for e in evs) for evs in runs.values()]
+    for clip in (c["clip"] for c in first):  # by name: rows from other configs may list clips differently
+        done = [[{c["clip"]: c["completion"] for c in e["clips"]}.get(clip) for e in evs] for evs in runs.values()]
+        cells = [" / ".join("—" if v is None else f"{v:.0%}" for v in row) for row in done]
         lines.append(f"| {clip} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -152,7 +175,12 @@ def _emit(text: str, out: str | None) -> int:
 
 
 def summary_main(args) -> int:
-    return _emit(seeds_table(seed_runs(Path(args.runs_root), args.prefixes, args.only)), args.out)
+    root = Path(args.runs_root)
+    runs = seed_runs(root, args.prefixes, args.only) if args.prefixes else {}
+    runs.update(named_runs(root, args.row or []))
+    if not runs:
+        raise SystemExit("ablate-summary: give seed prefixes, --row LABEL=RUN[,RUN...], or both")
+    return _emit(seeds_table(runs), args.out)
 
 
 def main(args) -> int:

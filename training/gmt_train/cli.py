@@ -61,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ab.set_defaults(func=lambda a: __import__("gmt_train.ablate", fromlist=["main"]).main(a))
     su = sub.add_parser("ablate-summary", help="ablation variants over several seeds: mean and spread")
-    su.add_argument("prefixes", nargs="+", help="run names of the seeds' base configs, e.g. baseline8 baseline8s2")
+    su.add_argument("prefixes", nargs="*", help="run names of the seeds' base configs, e.g. baseline8 baseline8s2")
+    su.add_argument("--row", action="append", metavar="LABEL=RUN[,RUN...]",
+                    help="an extra row from named run folders (one per seed), e.g. 'full e_low 0.6=baseline8e60_ablate_full'")  # fmt: skip
     su.add_argument("--only", nargs="+", default=["full", "plain_ppo"], help="variant names")
     su.add_argument("--runs-root", default="training/runs")
     su.add_argument("--out", default=None, help="also write the table (markdown) here")
