@@ -99,6 +99,13 @@ def table(rows: list[dict], samples: int, clips: int) -> str:
 METRICS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "completion")
 
 
+def _saved_eval(path: Path, prefix: str, what: str) -> dict:
+    """One run's saved evaluation, tagged with its prefix; a clear error naming the file when absent."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no ablation evaluation {what}")
+    return {"prefix": prefix, **json.loads(path.read_text())}
+
+
 def seed_runs(runs_root: Path, prefixes: list[str], names: list[str]) -> dict[str, list[dict]]:
     """Each variant's saved evaluations (ablate_eval.json), one per seed prefix, in prefix order."""
     out: dict[str, list[dict]] = {}
@@ -106,9 +113,7 @@ def seed_runs(runs_root: Path, prefixes: list[str], names: list[str]) -> dict[st
         out[name] = []
         for prefix in prefixes:
             path = runs_root / f"{prefix}_ablate_{name}" / "ablate_eval.json"
-            if not path.is_file():
-                raise FileNotFoundError(f"{path}: no ablation evaluation for variant {name!r} of run {prefix!r}")
-            out[name].append({"prefix": prefix, **json.loads(path.read_text())})
+            out[name].append(_saved_eval(path, prefix, f"for variant {name!r} of run {prefix!r}"))
     return out
 
 
@@ -125,11 +130,7 @@ def named_runs(runs_root: Path, rows: list[str]) -> dict[str, list[dict]]:
         out[label] = []
         for name in names.split(","):
             path = runs_root / name / "ablate_eval.json"
-            if not path.is_file():
-                raise FileNotFoundError(
-                    f"{path}: no ablation evaluation for row {label!r} (run `gmt-train ablate` first)"
-                )
-            out[label].append({"prefix": name, **json.loads(path.read_text())})
+            out[label].append(_saved_eval(path, name, f"for row {label!r} (run `gmt-train ablate` first)"))
     return out
 
 
