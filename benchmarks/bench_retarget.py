@@ -24,6 +24,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -67,7 +68,7 @@ def real_humans() -> list:
     try:
         from gmt_play.retarget.readers import load_human
     except ImportError:
-        print("(readers not available: real clips skipped)")
+        print("(readers not available: real clips skipped)", file=sys.stderr)
         return []
     paths = [SHARED / "data/human/mdm/toolbox_results.npy", SHARED / "data/human/bvh_cmu/scaled_131_01.bvh"]
     out = []
@@ -75,7 +76,7 @@ def real_humans() -> list:
         if path.exists():
             out.append(load_human(path))
         else:
-            print(f"({path} absent: skipped)")
+            print(f"({path} absent: skipped)", file=sys.stderr)
     return out
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import resource
+import sys
 import time
 
 import mujoco
@@ -76,7 +77,7 @@ def run(motions, env_counts=(64, 256, 1024), workers=(1, 2), steps: int = 30, ba
             rows.append({"num_envs": n, "workers": w, "backend": backend, "samples_per_s": sps,
                          "raw_physics_ceiling": ceiling, "ratio": sps / ceiling, "memory_mb_per_env": max(mem, 0.0)})  # fmt: skip
             print(f"  N={n:5d} workers={w}: {sps:8.0f} samples/s, ceiling {ceiling:8.0f} ({sps / ceiling:.0%}), "
-                  f"~{max(mem, 0):.2f} MB/env", flush=True)  # fmt: skip
+                  f"~{max(mem, 0):.2f} MB/env", file=sys.stderr, flush=True)  # fmt: skip
     for n in env_counts:
         one = next(r for r in rows if r["num_envs"] == n and r["workers"] == 1)
         two = next((r for r in rows if r["num_envs"] == n and r["workers"] == 2), None)
@@ -90,7 +91,8 @@ def main(args) -> int:
 
     motions = load_training_motions(args.data)
     counts = tuple(int(x) for x in args.envs.split(","))
-    print(f"gmt-train bench: {len(motions)} clips, backend {args.backend}", flush=True)
+    # Progress goes to stderr so that `--json` leaves pure JSON on stdout.
+    print(f"gmt-train bench: {len(motions)} clips, backend {args.backend}", file=sys.stderr, flush=True)
     rows = run(motions, counts, tuple(int(x) for x in args.workers.split(",")), args.steps, args.backend)
     if args.json:
         print(json.dumps(rows, indent=2))

@@ -15,7 +15,7 @@ from gmt_train.logging_utils import RunLog
 from gmt_train.models import ModelConfig, MoEActor, RunningNorm
 from gmt_train.ppo import ActorCritic
 from gmt_train.run_config import RunConfig
-from gmt_train.train import device, learner_threads, model_config, save, split_data
+from gmt_train.train import device, model_config, save, split_data, update_threads
 
 
 def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig, dict]:
@@ -49,8 +49,8 @@ class Student(torch.nn.Module):
         self.norm = RunningNorm(cfg.obs_dim)
         self.actor = MoEActor(cfg)
 
-    def forward(self, obs: torch.Tensor):
-        return self.actor(self.norm(obs), obs)
+    def forward(self, obs: torch.Tensor, normed: torch.Tensor | None = None):
+        return self.actor(self.norm(obs) if normed is None else normed, obs)
 
 
 def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_iterations: int | None = None,
@@ -79,6 +79,7 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
     log = RunLog(run / "student", cfg.student_samples, samples)
     T, n = cfg.ppo.steps_per_env, env.num_envs
     losses: list[float] = []
+    chooser = update_threads(cfg)
     while samples < cfg.student_samples and (max_iterations is None or it < max_iterations):
         t_iter = time.time()
         s_obs, labels = [], []
@@ -93,12 +94,17 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
             obs, _, _, extras = env.step(act)  # the student drives: DAgger visits the student's states
             falls += extras["log"]["/episode/fall_rate"] / T
         x, y = torch.cat(s_obs), torch.cat(labels)
-        with learner_threads(cfg.learner_threads or cfg.env.threads):
+        t_collect = time.time() - t_iter
+        t_up = time.time()
+        with chooser.threads() as threads:
             epoch_loss = _fit(student, opt, x, y, cfg.student_epochs)
+        t_update = time.time() - t_up
         it += 1
         samples += T * n
         losses.append(epoch_loss / (cfg.student_epochs * 4))
-        row = {"loss/imitation": losses[-1], "episode/fall_rate": falls, "time/iteration_s": time.time() - t_iter}
+        row = {"loss/imitation": losses[-1], "episode/fall_rate": falls, "time/iteration_s": time.time() - t_iter,
+               "time/collect_s": t_collect, "time/update_s": t_update, "time/update_threads": threads,
+               "time/update_share": t_update / (time.time() - t_iter)}  # fmt: skip
         if held and cfg.eval_every and it % cfg.eval_every == 0:
             from gmt_train.evaluate import evaluate
 
@@ -119,10 +125,12 @@ def train_student(cfg: RunConfig, teacher_ckpt: Path, resume: bool = True, max_i
 def _fit(student: Student, opt, x: torch.Tensor, y: torch.Tensor, epochs: int) -> float:
     """L2 regression of the student's action means onto the teacher's labels; summed minibatch loss."""
     total = 0.0
+    with torch.no_grad():  # the normaliser does not move during the fit: normalise once (bit-for-bit the same)
+        normed = student.norm(x)
     for _ in range(epochs):
         perm = torch.randperm(x.shape[0])
         for chunk in perm.split(max(1, x.shape[0] // 4)):
-            loss = ((student(x[chunk])[0] - y[chunk]) ** 2).mean()
+            loss = ((student(x[chunk], normed[chunk])[0] - y[chunk]) ** 2).mean()
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)

@@ -56,8 +56,8 @@ class RunConfig:
     student_samples: int = 10_000_000
     student_lr: float = 5e-4
     student_epochs: int = 3
-    # Torch threads for the update (0: as many as env.threads). Use 1 on a machine busy with other
-    # work: a 2-thread update on 2 shared cores took 23.8 s instead of 1.2 s here (barrier waits).
+    # Torch threads for the update. 0: chosen by measured update time between 1 and env.threads
+    # (train.ThreadChooser), so a busy core never stalls the update; N > 0 fixes it.
     learner_threads: int = 0
 
     def to_dict(self) -> dict:

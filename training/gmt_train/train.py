@@ -29,7 +29,7 @@ def device() -> torch.device:
 
 @contextmanager
 def learner_threads(n: int):
-    """Give the big-batch update all the cores: the rollout threads are idle then (measured on the
+    """Torch threads for the big-batch update; the rollout threads are idle then (measured on the
     default teacher's update: 1.85 s with one thread, 1.08 s with two)."""
     before = torch.get_num_threads()
     if not torch.cuda.is_available():
@@ -38,6 +38,51 @@ def learner_threads(n: int):
         yield
     finally:
         torch.set_num_threads(before)
+
+
+class ThreadChooser:
+    """Picks the update's torch thread count by measured time. A 2-thread update on 2 cores stalls at
+    its barriers when another process holds a core (measured: 0.30 s per minibatch against 0.16 s
+    with one thread, 0.11 s with two on idle cores), so the count that was faster last time is used,
+    and the other one is tried again every `probe_every` updates in case the load has changed."""
+
+    def __init__(self, most: int, probe_every: int = 10):
+        self.choices = sorted({1, max(1, most)})
+        self.probe_every = probe_every
+        self.seconds: dict[int, float] = {}
+        self.calls = 0
+        self.current = self.choices[-1]
+
+    def next(self) -> int:
+        untried = [c for c in self.choices if c not in self.seconds]
+        if untried:
+            self.current = untried[-1]
+        elif self.calls % self.probe_every == self.probe_every - 1:
+            self.current = max(self.choices, key=lambda c: self.seconds[c])  # re-measure the slower one
+        else:
+            self.current = min(self.choices, key=lambda c: self.seconds[c])
+        return self.current
+
+    def record(self, seconds: float) -> None:
+        self.seconds[self.current] = seconds
+        self.calls += 1
+
+    @contextmanager
+    def threads(self):
+        n = self.next()
+        t = time.perf_counter()
+        with learner_threads(n):
+            yield n
+        self.record(time.perf_counter() - t)
+
+
+def update_threads(cfg: RunConfig) -> ThreadChooser:
+    """`learner_threads` > 0 fixes the count; 0 lets the update choose between 1 and env.threads."""
+    if cfg.learner_threads:
+        chooser = ThreadChooser(cfg.learner_threads)
+        chooser.choices = [cfg.learner_threads]
+        return chooser
+    return ThreadChooser(cfg.env.threads)
 
 
 def split_data(cfg: RunConfig):
@@ -67,7 +112,10 @@ def save(path: Path, **state) -> None:
     tmp.replace(path)  # atomic: an interrupted save never leaves a broken checkpoint
 
 
-def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | None = None, quiet: bool = False) -> dict:
+def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | None = None, quiet: bool = False,
+                  on_iteration=None) -> dict:  # fmt: skip
+    """PPO on the teacher. `on_iteration(iteration, samples, row, model)` is called after each
+    iteration (row: what progress.csv gets); returning False stops the run there."""
     torch.manual_seed(cfg.seed)
     run = cfg.run_dir
     run.mkdir(parents=True, exist_ok=True)
@@ -102,19 +150,21 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
 
     log = RunLog(run, cfg.total_samples, samples)
     n, T = env.num_envs, cfg.ppo.steps_per_env
+    chooser = update_threads(cfg)
+    # The rollout's storage, allocated once and filled in place (no per-iteration lists and stacks).
+    a_dim = env.num_actions
+    buf = {k: torch.zeros(T, n, *shape) for k, shape in (
+        ("obs", (dims["teacher"],)), ("critic_obs", (dims["critic"],)), ("actions", (a_dim,)), ("logp", ()),
+        ("values", ()), ("mu", (a_dim,)), ("std", (a_dim,)), ("rewards", ()), ("dones", ()), ("time_outs", ()))}  # fmt: skip
     ep_ret = np.zeros(n)
     ep_len = np.zeros(n)
     finished_ret, finished_len = [], []
     last_eval: dict = {}
     while samples < cfg.total_samples and (max_iterations is None or it < max_iterations):
         t_iter = time.time()
-        buf = {
-            k: []
-            for k in ("obs", "critic_obs", "actions", "logp", "values", "mu", "std", "rewards", "dones", "time_outs")
-        }
         terms_sum: dict[str, float] = {}
         terms_n: dict[str, int] = {}
-        for _ in range(T):
+        for t in range(T):
             o, co = obs["teacher"], obs["critic"]
             model.actor_norm.update(o)
             model.critic_norm.update(co)
@@ -122,7 +172,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
             obs, r, d, extras = env.step(a)
             for k, val in (("obs", o), ("critic_obs", co), ("actions", a), ("logp", logp), ("values", v), ("mu", mu),
                            ("std", std), ("rewards", r), ("dones", d.float()), ("time_outs", extras["time_outs"].float())):  # fmt: skip
-                buf[k].append(val)
+                buf[k][t] = val
             for k2, v2 in extras["log"].items():  # some entries are logged only now and then: average
                 terms_sum[k2] = terms_sum.get(k2, 0.0) + v2  # over the steps that carried them
                 terms_n[k2] = terms_n.get(k2, 0) + 1
@@ -136,20 +186,20 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         t_collect = time.time() - t_iter
         with torch.no_grad():
             last_v = model.value(obs["critic"])
-        stacked = {k: torch.stack(v) for k, v in buf.items()}
+        stacked = buf
         adv, ret = gae(stacked["rewards"], stacked["values"], stacked["dones"], stacked["time_outs"], last_v,
                        cfg.ppo.gamma, cfg.ppo.lam)  # fmt: skip
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         flat = {k: v.reshape(T * n, *v.shape[2:]) for k, v in stacked.items()}
         flat["adv"], flat["returns"] = adv.reshape(-1), ret.reshape(-1)
         t_up = time.time()
-        with learner_threads(cfg.learner_threads or cfg.env.threads):
+        with chooser.threads() as threads:
             stats = algo.update(flat)
         t_update = time.time() - t_up
         it += 1
         samples += T * n
         row = {**stats, **{k: v / terms_n[k] for k, v in terms_sum.items()}, "time/collect_s": t_collect, "time/update_s": t_update,
-               "time/update_share": t_update / (time.time() - t_iter)}  # fmt: skip
+               "time/update_threads": threads, "time/update_share": t_update / (time.time() - t_iter)}  # fmt: skip
         if finished_ret:
             row["episode/return"] = float(np.mean(finished_ret[-200:]))
             row["episode/length"] = float(np.mean(finished_len[-200:]))
@@ -164,6 +214,8 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
                                   f"len {row.get('episode/length', float('nan')):.0f} | update {t_update:.2f}s")  # fmt: skip
         if it % cfg.checkpoint_every == 0 or samples >= cfg.total_samples:
             checkpoint()
+        if on_iteration is not None and on_iteration(it, samples, row, model) is False:
+            break
     checkpoint()
     log.close()
     return {"iterations": it, "samples": samples, "last_eval": last_eval,
