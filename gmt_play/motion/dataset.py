@@ -18,6 +18,15 @@ A **manifest** is a `.toml` or `.json` file:
     weight = 2.0                 # optional
     category = "gesture"         # optional
     fps = 60                     # optional (per-clip beats the default)
+    source = "G1 Moves"          # optional provenance, kept in the motion's meta
+    licence = "CC-BY-4.0"        # optional
+    duration_s = 12.4            # optional, informational
+    split = "holdout"            # optional: "train" (default) or "holdout" (never trained on)
+    sample = 0                   # human files only: the sample and repetition of an MDM results file
+    repetition = 1
+
+A clip may be a human motion file (BVH, MDM/HumanML3D `.npy`): training retargets it to the G1
+(`gmt_train.data`); the runtime's readers take G1 motion files only.
 
     [[clips]]
     path = "gmt"                 # a folder: every motion file under it, with this entry's settings
@@ -40,7 +49,20 @@ from gmt_play.motion.motion import Motion
 
 MOTION_EXTENSIONS = (".pkl", ".pickle", ".npz", ".csv")
 MANIFEST_EXTENSIONS = (".toml", ".json")
-_CLIP_KEYS = {"path", "name", "weight", "category", "fps"}
+_CLIP_KEYS = {
+    "path",
+    "name",
+    "weight",
+    "category",
+    "fps",
+    "source",
+    "licence",
+    "duration_s",
+    "split",
+    "sample",
+    "repetition",
+}
+SPLITS = ("train", "holdout")
 _TOP_KEYS = {"clips", "weight", "category", "fps", "name", "description"}
 
 
@@ -51,6 +73,11 @@ class DatasetEntry:
     weight: float = 1.0
     category: str = ""
     fps: float | None = None  # only needed for formats that store no frame rate (G1 CSV)
+    split: str = "train"  # "holdout": evaluated, never trained on
+    source: str = ""
+    licence: str = ""
+    sample: int | None = None  # MDM results files: which sample and repetition
+    repetition: int | None = None
 
 
 def motion_files(folder: str | Path) -> list[Path]:
@@ -106,6 +133,12 @@ def _string(manifest: Path, field: str, value) -> str:
     return value
 
 
+def _index(manifest: Path, field: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise MotionFormatError(manifest, field, f"expected an integer >= 0, got {value!r}")
+    return value
+
+
 def _manifest_entries(manifest: Path) -> list[DatasetEntry]:
     data = _read_manifest(manifest)
     unknown = sorted(set(data) - _TOP_KEYS)
@@ -152,7 +185,15 @@ def _manifest_entries(manifest: Path) -> list[DatasetEntry]:
         if not target.is_file():
             raise MotionFormatError(manifest, f"{where}.path", f"{target} does not exist")
         name = _string(manifest, f"{where}.name", clip["name"]) if "name" in clip else target.stem
-        out.append(DatasetEntry(path=target, name=name, weight=weight, category=category or "", fps=fps))
+        split = _string(manifest, f"{where}.split", clip.get("split", "train"))
+        if split not in SPLITS:
+            raise MotionFormatError(manifest, f"{where}.split", f"expected one of {list(SPLITS)}, got {split!r}")
+        if "duration_s" in clip:
+            _number(manifest, f"{where}.duration_s", clip["duration_s"], positive=False)
+        out.append(DatasetEntry(path=target, name=name, weight=weight, category=category or "", fps=fps, split=split,
+                                source=_string(manifest, f"{where}.source", clip.get("source", "")),
+                                licence=_string(manifest, f"{where}.licence", clip.get("licence", "")),
+                                **{k: _index(manifest, f"{where}.{k}", clip[k]) for k in ("sample", "repetition") if k in clip}))  # fmt: skip
     return out
 
 
@@ -182,7 +223,9 @@ def load_entry(entry: DatasetEntry, fps: float | None = None) -> Motion:
     from gmt_play.motion.io import load_motion
 
     motion = load_motion(entry.path, fps=entry.fps if entry.fps is not None else fps, name=entry.name)
-    return motion.copy(meta={**motion.meta, "weight": entry.weight, "category": entry.category})
+    extra = {k: v for k, v in (("source", entry.source), ("licence", entry.licence)) if v}
+    return motion.copy(meta={**motion.meta, "weight": entry.weight, "category": entry.category, "split": entry.split,
+                             **extra})  # fmt: skip
 
 
 def load_dataset_motions(path: str | Path, fps: float | None = None) -> list[Motion]:

@@ -153,7 +153,9 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
 
     run_dir, policy = Path(run_dir), Path(policy)
     cfg_dict = json.loads((run_dir / "config.json").read_text())
-    cfg = load_run_config(None, {k: v for k, v in cfg_dict.items() if k in ("data", "holdout", "fps", "name")})
+    cfg = load_run_config(
+        None, {k: v for k, v in cfg_dict.items() if k in ("data", "holdout", "fps", "name", "mirror")}
+    )
     train, held = split_data(cfg)
     report = json.loads(Path(report_path).read_text())
     holdout = {m.name for m in held}

@@ -56,6 +56,9 @@ def main(args) -> int:
                   f"weight = {e.weight}", f"category = {json.dumps(e.category)}"]  # fmt: skip
         if e.fps or args.fps:
             lines.append(f"fps = {e.fps or args.fps}")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in (("source", e.source), ("licence", e.licence)) if v]
+        if e.split != "train":
+            lines.append(f"split = {json.dumps(e.split)}")
         lines.append("")
     out.write_text("\n".join(lines))
     report = out.with_suffix(".removed.json")

@@ -42,6 +42,8 @@ class RunConfig:
     name: str = "teacher"
     data: list[str] = field(default_factory=lambda: ["motions/manifest.toml"])
     holdout: list[str] = field(default_factory=list)  # clip names kept out of training, evaluated apart
+    # Each training clip also enters as its left-right mirror image (gmt_play.motion.mirror).
+    mirror: bool = False
     fps: float | None = None  # for CSV clips without one in their manifest
     total_samples: int = 20_000_000
     checkpoint_every: int = 25  # iterations

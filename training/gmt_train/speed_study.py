@@ -10,6 +10,7 @@ JSON file of every measurement, and a curve of E_mpjpe and completion against wa
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import sys
@@ -78,7 +79,8 @@ def train_for(cfg: RunConfig, minutes: float, snapshots: int) -> tuple[list[dict
         return bool(marks)
 
     t = time.time()
-    out = train_teacher(cfg, resume=False, on_iteration=hook)
+    with contextlib.redirect_stdout(sys.stderr):  # progress lines; stdout stays pure JSON for --json
+        out = train_teacher(cfg, resume=False, on_iteration=hook)
     return taken, {"samples": out["samples"], "iterations": out["iterations"], "elapsed_s": time.time() - t,
                    "samples_per_s": out["samples"] / max(wall[0], 1e-9)}  # fmt: skip
 

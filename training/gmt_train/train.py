@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gmt_train.data import load_training_motions
+from gmt_train.data import is_held_out, load_training_motions
 from gmt_train.env.tracking_env import TrackingEnv
 from gmt_train.logging_utils import RunLog
 from gmt_train.models import FRAME, ModelConfig
@@ -86,9 +86,10 @@ def update_threads(cfg: RunConfig) -> ThreadChooser:
 
 
 def split_data(cfg: RunConfig):
-    motions = load_training_motions(cfg.data, fps=cfg.fps)
-    train = [m for m in motions if m.name not in cfg.holdout]
-    held = [m for m in motions if m.name in cfg.holdout]
+    motions = load_training_motions(cfg.data, fps=cfg.fps, mirror=cfg.mirror)
+    holdout = set(cfg.holdout)
+    train = [m for m in motions if not is_held_out(m, holdout)]
+    held = [m for m in motions if is_held_out(m, holdout) and not m.name.endswith("~mirror")]
     if not train:
         raise ValueError("every clip is held out: nothing to train on")
     return train, held
