@@ -320,3 +320,27 @@ def test_a_resumed_run_continues_the_sampling_curriculum(motions):
     before = other.sampler.c.copy()
     assert not other.restore_sampler(state)
     np.testing.assert_array_equal(other.sampler.c, before)
+
+
+def test_root_path_term_rewards_staying_on_the_references_world_path():
+    n = 3
+    rq = np.tile([1.0, 0, 0, 0], (n, 1))
+    args = dict(q=np.zeros((n, 23)), qd=np.zeros((n, 23)), ref_q=np.zeros((n, 23)), ref_qd=np.zeros((n, 23)),
+                root_quat=rq, ref_root_quat=rq, height=np.ones(n), ref_height=np.ones(n), lin_vel=np.zeros((n, 3)),
+                ref_lin_vel=np.zeros((n, 3)), key_sq_err=np.zeros(n), foot_speed=np.zeros((n, 2)),
+                contact=np.zeros((n, 2), bool), qdd=np.zeros((n, 23)), action=np.zeros((n, 23)),
+                prev_action=np.zeros((n, 23)))  # fmt: skip
+    ref_xy = np.array([[1.0, 2.0]] * n)
+    xy = ref_xy + np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 1.0]])
+    _, terms = compute_rewards(RewardConfig(w_root_path=2.0, k_root_path=4.0), root_xy=xy, ref_root_xy=ref_xy, **args)
+    np.testing.assert_allclose(terms["root_path"], 2.0 * np.exp(-4.0 * np.array([0.0, 0.25, 2.0])))
+    _, off = compute_rewards(RewardConfig(), root_xy=xy, ref_root_xy=ref_xy, **args)
+    assert "root_path" not in off
+
+
+def test_root_drift_beyond_the_limit_ends_the_episode_as_a_tracking_failure(motions):
+    env = TrackingEnv(motions, replace(quiet(4), max_root_drift=0.3))
+    env.state[:2, 1] += 0.5  # two envs 0.5 m off the reference's root in x
+    env._refresh_sensors(np.arange(4))
+    info = env._evaluate()
+    assert info.tracking_failed[:2].all() and not info.tracking_failed[2:].any()

@@ -47,6 +47,10 @@ class RewardConfig:
     # about its middle to `joint_limit_soft` of its width (mjlab's weight and factor).
     w_joint_limit: float = -10.0
     joint_limit_soft: float = 0.9
+    # Not in the paper (0 turns it off): the root's world-frame x-y position against the reference's,
+    # exp(-k·‖Δxy‖²), so that walking clips travel instead of being tracked in place.
+    w_root_path: float = 0.0
+    k_root_path: float = 4.0  # on m²: 0.5 m off the path keeps exp(-1) of the term
 
 
 @dataclass
@@ -92,6 +96,8 @@ class EnvConfig:
     init_noise_root_xy: float = 0.02  # m
     fall_height: float = 0.3
     fall_tilt_deg: float = 60.0
+    # End an episode when the root is this far (m, world x-y) from the reference's root; 0: never.
+    max_root_drift: float = 0.0
     obs: ObsConfig = field(default_factory=ObsConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)

@@ -14,7 +14,8 @@ from gmt_train.env.config import RewardConfig
 
 def compute_rewards(cfg: RewardConfig, *, q, qd, ref_q, ref_qd, root_quat, ref_root_quat, height, ref_height,
                     lin_vel, ref_lin_vel, key_sq_err, foot_speed, contact, qdd, action, prev_action,
-                    q_soft_limits: np.ndarray | None = None):  # fmt: skip
+                    q_soft_limits: np.ndarray | None = None, root_xy: np.ndarray | None = None,
+                    ref_root_xy: np.ndarray | None = None):  # fmt: skip
     """Tracking terms are exp(-k·err²) (1 for perfect tracking); penalties are negative weights."""
     r, p, _ = quat.to_euler_xyz(root_quat)
     rr, rp, _ = quat.to_euler_xyz(np.asarray(ref_root_quat, dtype=np.float64))
@@ -36,5 +37,8 @@ def compute_rewards(cfg: RewardConfig, *, q, qd, ref_q, ref_qd, root_quat, ref_r
     if q_soft_limits is not None and cfg.w_joint_limit:
         lo, hi = q_soft_limits[:, 0], q_soft_limits[:, 1]
         terms["joint_limit"] = cfg.w_joint_limit * (np.clip(lo - q, 0, None) + np.clip(q - hi, 0, None)).sum(axis=1)
+    if cfg.w_root_path and root_xy is not None:
+        # World-frame root path: the local terms above let a walking clip be "tracked" in place.
+        terms["root_path"] = cfg.w_root_path * np.exp(-cfg.k_root_path * ((ref_root_xy - root_xy) ** 2).sum(axis=1))
     total = sum(terms.values())
     return total, terms

@@ -258,12 +258,14 @@ class TrackingEnv(_VecEnvBase):
             height=self.qpos[:, 2], ref_height=ref.root_pos[:, 2], lin_vel=self.qvel[:, :3], ref_lin_vel=ref.root_lin_vel,
             key_sq_err=(key_err**2).mean(axis=1), foot_speed=np.linalg.norm(foot_vel[..., :2], axis=-1), contact=contact,
             qdd=(qd - self.prev_qd) / c.control_dt, action=self.last_action, prev_action=self.prev_action,
-            q_soft_limits=self.soft_jrange,
+            q_soft_limits=self.soft_jrange, root_xy=self.qpos[:, :2], ref_root_xy=ref.root_pos[:, :2],
         )  # fmt: skip
         torso_up = quat.rotate(self.sensor("torso_quat"), np.broadcast_to([0.0, 0.0, 1.0], (self.num_envs, 3)))
         fell = (self.qpos[:, 2] < c.fall_height) | (torso_up[:, 2] < np.cos(np.deg2rad(c.fall_tilt_deg)))
         fell |= ~np.all(np.isfinite(self.state), axis=1)
         tracking_failed = key_err.max(axis=1) > self.sampler.thresholds(self.sub)
+        if c.max_root_drift > 0:
+            tracking_failed |= np.linalg.norm(self.qpos[:, :2] - ref.root_pos[:, :2], axis=1) > c.max_root_drift
         steps = self.episode_length_buf.numpy()
         time_outs = (self.motion_time >= self.t_end - 1e-6) | (steps >= self.max_episode_length)
         dones = fell | tracking_failed | time_outs
