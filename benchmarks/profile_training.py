@@ -44,7 +44,7 @@ CONTEXTS: list[tuple[str, tuple[str, ...]]] = [
         ),
     ),
     ("logging", ("(gmt_train/logging_utils.py",)),
-    ("rollout storage, GAE", ("train_teacher (gmt_train/train.py", "train_student (gmt_train/distill.py")),
+    ("rollout storage, GAE, loop", ("train_teacher (gmt_train/train.py", "train_student (gmt_train/distill.py")),
 ]
 PARTS = {
     "update": [

@@ -91,7 +91,7 @@ def test_speed_study_trains_each_candidate_for_the_wall_time_and_writes_table_an
         assert len(r["curve"]) == 2 and r["curve"][-1]["wall_s"] >= 0.03 * 60
         assert 0 <= r["curve"][-1]["completion"] <= 1
     assert json.loads((tmp_path / "runs" / "tiny_speed_b" / "config.json").read_text())["ppo"]["epochs"] == 1
-    assert "| b | ppo.epochs=1 |" in (tmp_path / "out" / "speed_study.md").read_text()
+    assert "| b | ppo.epochs=1 | " in (tmp_path / "out" / "speed_study.md").read_text()
     assert (tmp_path / "out" / "speed_study.png").stat().st_size > 1000
 
 

@@ -20,7 +20,10 @@ from gmt_train.models import Critic, ModelConfig, MoEActor, RunningNorm
 @dataclass
 class PPOConfig:
     steps_per_env: int = 24
-    epochs: int = 5
+    # 2 passes over each rollout: on 2 CPU cores it learned fastest per wall-clock minute of the
+    # settings compared (docs/experiments/2026-12-19-training-speed.md; rsl-rl's 5 spends 60 % of
+    # an iteration in the update).
+    epochs: int = 2
     minibatches: int = 4
     gamma: float = 0.99
     lam: float = 0.95

@@ -112,13 +112,15 @@ def run(base_path: str | None, candidates: list[Candidate], minutes: float, snap
 
 def table(results: list[dict], minutes: float) -> str:
     lines = [f"Each candidate trained from scratch for {minutes:g} min of iteration time, alone on the machine; "
-             "evaluated on the training clips from each clip's first frame.", "",
-             "| candidate | overrides | samples/s | samples | E_mpjpe (rad) | E_mpkpe (mm) | completion | clips completed |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "evaluated on the training clips from each clip's first frame (errors over the frames tracked "
+             "before a fall, so read them beside completion).", "",
+             "| candidate | overrides | wall (min) | samples/s | samples | E_mpjpe (rad) | E_mpkpe (mm) | completion | clips completed |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in results:
         last = r["curve"][-1] if r["curve"] else {}
         ov = ", ".join(f"{k}={v}" for k, v in _flat(r["overrides"]).items()) or "—"
-        lines.append(f"| {r['candidate']} | {ov} | {r['samples_per_s']:.0f} | {r['samples'] / 1e6:.2f}M | "
+        lines.append(f"| {r['candidate']} | {ov} | {last.get('wall_s', 0) / 60:.1f} | {r['samples_per_s']:.0f} | "
+                     f"{last.get('samples', r['samples']) / 1e6:.2f}M | "
                      f"{last.get('E_mpjpe', float('nan')):.4f} | {last.get('E_mpkpe', float('nan')):.1f} | "
                      f"{last.get('completion', float('nan')):.0%} | {last.get('completed', 0)}/{last.get('clips', 0)} |")  # fmt: skip
     return "\n".join(lines)
@@ -145,7 +147,8 @@ def plot(results: list[dict], out: Path) -> Path:
         m = [p["wall_s"] / 60 for p in r["curve"]]
         axes[0].plot(m, [p["E_mpjpe"] for p in r["curve"]], marker="o", label=r["candidate"])
         axes[1].plot(m, [p["completion"] for p in r["curve"]], marker="o", label=r["candidate"])
-    axes[0].set(xlabel="training wall time (min)", ylabel="E_mpjpe (rad)", title="joint error, training clips")
+    axes[0].set(xlabel="training wall time (min)", ylabel="E_mpjpe (rad)",
+                title="joint error (frames tracked before a fall)")  # fmt: skip
     axes[1].set(xlabel="training wall time (min)", ylabel="completion", title="completion from the first frame")
     axes[0].legend(fontsize=8)
     fig.tight_layout()

@@ -44,9 +44,10 @@ class ThreadChooser:
     """Picks the update's torch thread count by measured time. A 2-thread update on 2 cores stalls at
     its barriers when another process holds a core (measured: 0.30 s per minibatch against 0.16 s
     with one thread, 0.11 s with two on idle cores), so the count that was faster last time is used,
-    and the other one is tried again every `probe_every` updates in case the load has changed."""
+    and the other one is tried again every `probe_every` updates in case the load has gone (a slower
+    current choice switches at once, so the probe only has to find a freed core)."""
 
-    def __init__(self, most: int, probe_every: int = 10):
+    def __init__(self, most: int, probe_every: int = 50):
         self.choices = sorted({1, max(1, most)})
         self.probe_every = probe_every
         self.seconds: dict[int, float] = {}
