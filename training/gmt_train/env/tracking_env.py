@@ -65,6 +65,10 @@ class TrackingEnv(_VecEnvBase):
         soft = c.rewards.joint_limit_soft * half
         self.soft_jrange = np.stack([mid - soft, mid + soft], axis=1)
         self.sens = self.pool.sensor_slices()
+        # Per-variant privileged values as arrays, gathered by env each step (no per-env Python).
+        variants = self.pool.variants
+        self._variant_params = np.stack([v.params for v in variants])
+        self._variant_strength = np.stack([np.concatenate([v.kp_scale, v.kd_scale]) for v in variants])
         self.nstate = mujoco.mj_stateSize(m, STATE_SPEC)
         self.nq, self.nv = m.nq, m.nv
         self.offsets = np.array(([1] if c.obs.next_frame else []) + c.obs.window_offsets())
@@ -220,7 +224,7 @@ class TrackingEnv(_VecEnvBase):
         log = {f"/reward/{k}": float(v.mean()) for k, v in info.terms.items()}
         log["/episode/fall_rate"] = float(info.fell.mean())
         log["/episode/tracking_fail_rate"] = float(info.tracking_failed.mean())
-        params = np.stack([self.pool.variants[k].params for k in self.env_model])
+        params = self._variant_params[self.env_model]
         for i, name in enumerate(
             ("base_mass_delta", "base_com_x", "base_com_y", "base_com_z", "friction", "gravity_z")
         ):
@@ -304,9 +308,8 @@ class TrackingEnv(_VecEnvBase):
         root_q = self.qpos[:, 3:7]
         local = obs.local_key_bodies(self.key_bodies(), self.qpos[:, :3], root_q).reshape(self.num_envs, -1)
         foot_z = np.stack([self.sensor("foot0_pos")[:, 2], self.sensor("foot1_pos")[:, 2]], axis=1)
-        variants = self.pool.variants
-        params = np.stack([variants[k].params for k in self.env_model])
-        strength = np.stack([np.concatenate([variants[k].kp_scale, variants[k].kd_scale]) for k in self.env_model])
+        params = self._variant_params[self.env_model]
+        strength = self._variant_strength[self.env_model]
         privileged = np.concatenate(
             [quat.rotate_inv(quat.yaw_quat(root_q), self.qvel[:, :3]), self.qpos[:, 2:3], local,
              (foot_z < 0.06).astype(np.float64), params, strength], axis=1,
