@@ -35,7 +35,7 @@ def test_update_on_a_normalised_batch_equals_normalising_each_minibatch():
 def test_thread_chooser_tries_both_counts_then_keeps_the_faster_and_reprobes():
     from gmt_train.train import ThreadChooser
 
-    c = ThreadChooser(2, probe_every=5)
+    c = ThreadChooser([1, 2], probe_every=5)
     seen = []
     for _ in range(12):
         n = c.next()

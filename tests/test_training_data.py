@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 from conftest import shared_path
 
@@ -20,7 +22,7 @@ def _manifest(tmp_path, body: str):
 def test_manifest_keeps_source_licence_and_split(tmp_path):
     from gmt_play.motion.dataset import load_entry
 
-    repo_motion = __import__("pathlib").Path("motions/wave.npz").resolve()
+    repo_motion = Path("motions/wave.npz").resolve()
     p = _manifest(tmp_path, f'[[clips]]\npath = "{repo_motion}"\nsource = "gmt-play"\nlicence = "Apache-2.0"\n'
                              'duration_s = 5.0\nsplit = "holdout"\n')  # fmt: skip
     (entry,) = load_dataset(p)
@@ -37,7 +39,7 @@ def test_manifest_keeps_source_licence_and_split(tmp_path):
     ],
 )
 def test_bad_manifest_fields_are_named(tmp_path, line, field):
-    repo_motion = __import__("pathlib").Path("motions/wave.npz").resolve()
+    repo_motion = Path("motions/wave.npz").resolve()
     p = _manifest(tmp_path, f'[[clips]]\npath = "{repo_motion}"\n{line}\n')
     with pytest.raises(MotionFormatError) as err:
         load_dataset(p)
@@ -48,8 +50,8 @@ def test_split_holds_out_manifest_clips_and_their_mirrors(tmp_path):
     from gmt_train.run_config import load_run_config
     from gmt_train.train import split_data
 
-    wave = __import__("pathlib").Path("motions/wave.npz").resolve()
-    squat = __import__("pathlib").Path("motions/squat.npz").resolve()
+    wave = Path("motions/wave.npz").resolve()
+    squat = Path("motions/squat.npz").resolve()
     p = _manifest(tmp_path, f'[[clips]]\npath = "{wave}"\nsplit = "holdout"\n[[clips]]\npath = "{squat}"\n')
     cfg = load_run_config(None, {"data": [str(p)], "mirror": True})
     train, held = split_data(cfg)

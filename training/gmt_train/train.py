@@ -47,8 +47,8 @@ class ThreadChooser:
     and the other one is tried again every `probe_every` updates in case the load has gone (a slower
     current choice switches at once, so the probe only has to find a freed core)."""
 
-    def __init__(self, most: int, probe_every: int = 50):
-        self.choices = sorted({1, max(1, most)})
+    def __init__(self, choices: list[int], probe_every: int = 50):
+        self.choices = sorted(set(choices))
         self.probe_every = probe_every
         self.seconds: dict[int, float] = {}
         self.calls = 0
@@ -80,10 +80,8 @@ class ThreadChooser:
 def update_threads(cfg: RunConfig) -> ThreadChooser:
     """`learner_threads` > 0 fixes the count; 0 lets the update choose between 1 and env.threads."""
     if cfg.learner_threads:
-        chooser = ThreadChooser(cfg.learner_threads)
-        chooser.choices = [cfg.learner_threads]
-        return chooser
-    return ThreadChooser(cfg.env.threads)
+        return ThreadChooser([cfg.learner_threads])
+    return ThreadChooser([1, max(1, cfg.env.threads)])
 
 
 def split_data(cfg: RunConfig):
