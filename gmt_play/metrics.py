@@ -63,17 +63,42 @@ def step_errors(
     ref_yaw_rate: np.ndarray,
 ) -> StepErrors:
     """All inputs carry a leading step axis; velocities are world frame, yaw rates in rad/s."""
+    return step_errors_by_body(
+        robot_key, ref_key, robot_root_pos, ref_root_pos, robot_root_quat, ref_root_quat,
+        robot_joints, ref_joints, robot_lin_vel, ref_lin_vel, robot_yaw_rate, ref_yaw_rate,
+    )[0]  # fmt: skip
+
+
+def step_errors_by_body(
+    robot_key: np.ndarray,
+    ref_key: np.ndarray,
+    robot_root_pos: np.ndarray,
+    ref_root_pos: np.ndarray,
+    robot_root_quat: np.ndarray,
+    ref_root_quat: np.ndarray,
+    robot_joints: np.ndarray,
+    ref_joints: np.ndarray,
+    robot_lin_vel: np.ndarray,
+    ref_lin_vel: np.ndarray,
+    robot_yaw_rate: np.ndarray,
+    ref_yaw_rate: np.ndarray,
+) -> tuple[StepErrors, np.ndarray, np.ndarray]:
+    """step_errors, plus the (S, K) distance of each key body in m that E_mpkpe (root-relative,
+    heading frame) and global MPKPE (world) average."""
     local_r = local_key_bodies(robot_key, robot_root_pos, robot_root_quat)
     local_g = local_key_bodies(ref_key, ref_root_pos, ref_root_quat)
     vel_r = heading_velocity(robot_lin_vel, robot_root_quat)
     vel_g = heading_velocity(ref_lin_vel, ref_root_quat)
-    return StepErrors(
-        E_mpkpe=np.linalg.norm(local_r - local_g, axis=-1).mean(axis=-1) * 1000.0,
+    local = np.linalg.norm(local_r - local_g, axis=-1)
+    world = np.linalg.norm(robot_key - ref_key, axis=-1)
+    errors = StepErrors(
+        E_mpkpe=local.mean(axis=-1) * 1000.0,
         E_mpjpe=np.abs(robot_joints - ref_joints).mean(axis=-1),
         E_vel=np.linalg.norm(vel_r - vel_g, axis=-1),
         E_yaw_vel=np.abs(np.asarray(robot_yaw_rate) - np.asarray(ref_yaw_rate)),
-        global_mpkpe=np.linalg.norm(robot_key - ref_key, axis=-1).mean(axis=-1) * 1000.0,
+        global_mpkpe=world.mean(axis=-1) * 1000.0,
     )
+    return errors, local, world
 
 
 @dataclass(frozen=True)
@@ -110,6 +135,11 @@ def failure_reason(pelvis_z: float, torso_quat: np.ndarray, key_err_m: float, ru
     return None
 
 
+# When a step counts as at a limit (safety_stats' defaults; the playground's run summary uses them too).
+TORQUE_LIMIT_TOL = 0.99  # |torque| at or above this share of the joint's limit
+JOINT_LIMIT_MARGIN = 0.01  # rad: joint within this of either end of its range
+
+
 @dataclass
 class SafetyStats:
     """What a user checks before hardware."""
@@ -126,8 +156,8 @@ def safety_stats(
     joint_ranges: np.ndarray,
     foot_speed: np.ndarray,
     foot_contact: np.ndarray,
-    torque_tol: float = 0.99,
-    joint_margin: float = 0.01,
+    torque_tol: float = TORQUE_LIMIT_TOL,
+    joint_margin: float = JOINT_LIMIT_MARGIN,
 ) -> SafetyStats:
     at_torque = np.any(np.abs(torques) >= torque_tol * torque_limits, axis=-1)
     at_joint = np.any(

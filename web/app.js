@@ -16,17 +16,19 @@
  *   layout     #topbar, #layout, #controls (left), #view-wrap (middle), #plots (right), #view-overlay
  *   policy     #policy-select, #policy-upload-box (details), #policy-file, #policy-config,
  *              #policy-upload (button), #policy-status
- *   motion     #motion-search, #motion-category, #motion-select, #motion-description,
- *              #motion-upload (file input: uploads on change), #motion-fps, #upload-status
+ *   motion     #motion-search, #motion-category, #motion-select, #motion-description, #motion-quality
+ *              (retarget report of a human-motion upload), #motion-upload (file input: uploads on
+ *              change), #motion-fps, #upload-progress, #upload-status
  *   playback   #play, #pause, #step, #reset, #speed, #speed-value, #loop, #auto-reset, #timeline,
  *              #timeline-value, #start-here, #control-status
- *   queue      #queue-add, #queue-send, #queue-clear, #queue-list, #queue-server
+ *   queue      #queue-pick (any motion: queueing does not switch), #queue-add, #queue-send, #queue-clear, #queue-list, #queue-server
  *   push       #push-direction, #push-direction-value, #push-strength, #push-strength-value, #push,
  *              #random-push (checkbox), #random-strength, #random-interval
  *   steer      #heading, #heading-value, #override-box (details), #override-weight, #override-weight-value,
  *              #override-joints (one slider #override-<joint name> per arm joint), #override-reset
- *   view/data  #view (iframe), #camera-follow, #ghost, #download-csv, #download-rrd
- *   readouts   #motion-name, #motion-time, #rtf, #status, #err-E_mpkpe, #err-E_mpjpe, #err-E_vel,
+ *   view/data  #view (iframe), #camera-follow, #ghost, #download-csv, #download-rrd, #download-progress,
+ *              #download-status
+ *   readouts   #motion-name, #motion-time (clip time), #motion-duration, #rtf, #status, #err-E_mpkpe, #err-E_mpjpe, #err-E_vel,
  *              #err-E_yaw_vel, #gating-values ("0.12 0.55 0.33"), #torque-max, #msg-rate, #step-count
  *   plots      #gating-plot, #gating-legend, #gating-message, #errors-message, #plot-E_mpkpe,
  *              #plot-E_mpjpe, #plot-E_vel, #plot-E_yaw_vel, #torque-plot
@@ -95,6 +97,74 @@ async function api(path, options = {}) {
 
 function postJSON(path, data) {
   return api(path, { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify(data) });
+}
+
+/** A random job id: the page names the job, so it can poll the job while the request runs. */
+function newJobId() {
+  const bytes = crypto.getRandomValues(new Uint8Array(12));
+  return `job-${Array.from(bytes, (b) => b.toString(16).padStart(2, "0")).join("")}`;
+}
+
+/** Poll /api/jobs/<job> every 250 ms, calling onProgress(phase, percent) until stop() is called. */
+function pollJob(job, onProgress) {
+  let stopped = false;
+  const timer = setInterval(async () => {
+    try {
+      const j = await api(`/api/jobs/${job}?session=${app.sid}`);
+      if (!stopped && !j.done) onProgress(j.phase, j.percent);
+    } catch (_) {
+      // not registered yet (the body is still arriving) or already gone: keep the last shown progress
+    }
+  }, 250);
+  return () => {
+    stopped = true;
+    clearInterval(timer);
+  };
+}
+
+/** POST a form, reporting the transfer (XHR upload events) and then the server's work (job polling). */
+function postWithProgress(path, form, onProgress) {
+  const job = newJobId();
+  form.append("job", job);
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    let stopPolling = () => {};
+    xhr.open("POST", path);
+    xhr.upload.onprogress = (ev) => {
+      if (ev.lengthComputable) onProgress("uploading", (100 * ev.loaded) / ev.total);
+    };
+    xhr.upload.onload = () => {
+      onProgress("processing", 0);
+      stopPolling = pollJob(job, onProgress);
+    };
+    xhr.onload = () => {
+      stopPolling();
+      let body = null;
+      try {
+        body = JSON.parse(xhr.responseText);
+      } catch (_) {
+        body = null;
+      }
+      if (xhr.status >= 200 && xhr.status < 300) return resolve(body);
+      const err = new Error(detailText(body, { status: xhr.status, statusText: xhr.statusText }));
+      err.status = xhr.status;
+      reject(err);
+    };
+    xhr.onerror = () => {
+      stopPolling();
+      reject(new Error("the connection to the server was lost"));
+    };
+    onProgress("uploading", 0);
+    xhr.send(form);
+  });
+}
+
+/** Show `phase percent` in a <progress> and its status line. */
+function showProgress(barId, statusId, label, phase, percent) {
+  const bar = $(barId);
+  bar.hidden = false;
+  bar.value = percent;
+  setStatus(statusId, `${label}: ${phase} ${Math.round(percent)} %`);
 }
 
 function setStatus(id, text, kind = "") {
@@ -343,7 +413,8 @@ function fmt(value, digits) {
 function renderReadouts() {
   const n = app.now;
   $("rtf").textContent = fmt(n.rtf, 2);
-  $("motion-time").textContent = fmt(n.motion_time, 2);
+  $("motion-time").textContent = fmt(n.clip_time ?? n.motion_time, 2);
+  $("motion-duration").textContent = app.session ? fmt(app.session.duration, 2) : "—";
   $("motion-name").textContent = n.motion || "…";
   $("step-count").textContent = n.step ?? 0;
   const status = $("status");
@@ -743,6 +814,10 @@ async function loadMotions() {
     }),
   );
   if (app.session) select.value = app.session.motion.id;
+  const pick = $("queue-pick");
+  const picked = pick.value;
+  pick.replaceChildren(...app.motions.map((m) => new Option(m.name, m.id)));
+  if (picked) pick.value = picked;
 }
 
 function mergeMotions(known, fresh) {
@@ -766,6 +841,7 @@ function fillCategories(categories) {
 function showCurrentMotion(motion) {
   $("motion-select").value = motion.id;
   $("motion-description").textContent = motion.description || "";
+  showQuality(app.motions.find((m) => m.id === motion.id) || motion);
 }
 
 async function uploadMotion() {
@@ -777,18 +853,74 @@ async function uploadMotion() {
   form.append("file", file);
   const fps = $("motion-fps").value;
   if (fps) form.append("fps", fps);
-  setStatus("upload-status", `uploading ${file.name}…`);
+  const busy = [input, $("motion-fps")];
+  busy.forEach((el) => (el.disabled = true));
   try {
-    const m = await api("/api/motions", { method: "POST", body: form });
+    const m = await postWithProgress("/api/motions", form, (phase, percent) =>
+      showProgress("upload-progress", "upload-status", file.name, phase, percent),
+    );
     $("motion-search").value = "";
     $("motion-category").value = "";
     await loadMotions();
-    const what = `${m.frames} frames, ${m.duration.toFixed(2)} s`;
+    const what = `${m.frames} frames, ${m.duration.toFixed(2)} s${m.quality ? ", retargeted" : ""}`;
     setStatus("upload-status", `added “${m.name}” (${what}) to the list`, "ok");
+    if (m.quality) showQuality(m);
   } catch (err) {
     setStatus("upload-status", `Upload failed: ${err.message}`, "error");
   } finally {
+    $("upload-progress").hidden = true;
+    busy.forEach((el) => (el.disabled = false));
     input.value = "";
+  }
+}
+
+/** The retarget report of a human-motion upload, beside the clip: what came from the data and
+ * what the retargeting added. */
+function showQuality(motion) {
+  const el = $("motion-quality");
+  const q = motion && motion.quality;
+  el.hidden = !q;
+  if (!q) return;
+  const num = (v, d, unit) => (v === null || v === undefined ? "—" : `${Number(v).toFixed(d)}${unit}`);
+  el.textContent =
+    `retargeted from ${q.source_format || "human motion"} · self-collision ${num(q.self_collision_percent, 1, " %")} ` +
+    `of frames · foot skating ${num(q.foot_skating_cm_s, 1, " cm/s")} (source ${num(q.source_foot_skating_cm_s, 1, " cm/s")}) ` +
+    `· joint limits ${num(q.joint_limit_hit_percent, 1, " %")} of frames · floor ${num(q.penetration_mm, 0, " mm")}`;
+}
+
+/** Download with progress: the server writes the file (job polled meanwhile), then the browser saves it. */
+async function downloadWithProgress(link, label) {
+  if (link.classList.contains("disabled") || link.dataset.busy) return;
+  link.dataset.busy = "1";
+  const job = newJobId();
+  const stop = pollJob(job, (phase, percent) => showProgress("download-progress", "download-status", label, phase, percent));
+  showProgress("download-progress", "download-status", label, "starting", 0);
+  try {
+    const url = new URL(link.href, location.href);
+    url.searchParams.set("job", job);
+    const response = await fetch(url);
+    if (!response.ok) {
+      let body = null;
+      try {
+        body = await response.json();
+      } catch (_) {
+        body = null;
+      }
+      throw new Error(detailText(body, response));
+    }
+    const blob = await response.blob();
+    const a = document.createElement("a");
+    a.href = URL.createObjectURL(blob);
+    a.download = link.getAttribute("download") || label;
+    a.click();
+    setTimeout(() => URL.revokeObjectURL(a.href), 10000);
+    setStatus("download-status", `${label}: saved (${(blob.size / 1e6).toFixed(1)} MB)`, "ok");
+  } catch (err) {
+    setStatus("download-status", `${label} failed: ${err.message}`, "error");
+  } finally {
+    stop();
+    $("download-progress").hidden = true;
+    delete link.dataset.busy;
   }
 }
 
@@ -812,7 +944,7 @@ function renderQueue() {
 }
 
 function addToQueue() {
-  const select = $("motion-select");
+  const select = $("queue-pick");
   const id = select.value;
   if (!id) return;
   app.queue.push({ id, name: motionName(id) });
@@ -843,7 +975,12 @@ function play() {
 /** Switch live (blending from the robot's pose); when stopped, start the new motion from its beginning. */
 async function switchMotion(motionId) {
   const st = await control("motion", { motion_id: motionId, blend: 1.0 });
-  if (st && st.status !== "running") await resetSession();
+  if (!st) {
+    // The switch failed: the list shows what is playing, not the clip that could not start.
+    if (app.session) showCurrentMotion(app.session.motion);
+    return;
+  }
+  if (st.status !== "running") await resetSession();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -951,6 +1088,10 @@ function bindControls() {
   $("motion-category").addEventListener("change", loadMotions);
   $("motion-select").addEventListener("change", (ev) => switchMotion(ev.target.value));
   $("motion-upload").addEventListener("change", uploadMotion);
+  $("download-rrd").addEventListener("click", (ev) => {
+    ev.preventDefault();
+    downloadWithProgress(ev.currentTarget, "recording.rrd");
+  });
 
   $("play").addEventListener("click", play);
   for (const action of ["pause", "step"]) $(action).addEventListener("click", () => control(action));

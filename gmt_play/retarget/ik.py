@@ -19,7 +19,7 @@ Limits: mink `ConfigurationLimit` (joint ranges) and `VelocityLimit` (joint spee
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import mink
@@ -450,8 +450,11 @@ class FrameIK:
             conf.integrate_inplace(v, dt)
         return conf.q.copy()
 
-    def solve_clip(self, targets: ClipTargets, fps: float) -> np.ndarray:
-        """(T, nq): frame 0 from the default pose (many iterations), then warm-started frames."""
+    def solve_clip(
+        self, targets: ClipTargets, fps: float, progress: Callable[[int, int], None] | None = None
+    ) -> np.ndarray:
+        """(T, nq): frame 0 from the default pose (many iterations), then warm-started frames;
+        `progress(done, total)` is called every 25 frames and at the end."""
         cfg = self.cfg
         root = targets.points[0, self.roles.index("pelvis")]
         quat = np.empty(4)
@@ -462,4 +465,6 @@ class FrameIK:
         for t in range(targets.num_frames):
             self.set_frame(targets, t)
             out[t] = self.solve(cfg.first_frame_iterations if t == 0 else cfg.iterations, dt)
+            if progress is not None and (t % 25 == 24 or t == targets.num_frames - 1):
+                progress(t + 1, targets.num_frames)
         return out

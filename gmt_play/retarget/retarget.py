@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 
@@ -646,11 +647,21 @@ def prepare(human: HumanMotion, robot: Robot, fps: float, cfg: RetargetConfig) -
     return Prepared(src, scaled, contacts, targets, drop, sources)
 
 
+Progress = Callable[[str, float], None]
+"""`progress(phase, fraction)`: what a long retarget is doing, fraction 0-1 of the whole job."""
+
+
 def retarget(
-    human: HumanMotion, dof: int = 23, fps: float = 50.0, config: RetargetConfig | None = None
+    human: HumanMotion,
+    dof: int = 23,
+    fps: float = 50.0,
+    config: RetargetConfig | None = None,
+    progress: Progress | None = None,
 ) -> tuple[Motion, QualityReport]:
     """Retarget a human clip to the G1 (23 or 29 DoF) at `fps`; see the module docstring."""
     t_start = time.perf_counter()
+    report_progress = progress or (lambda phase, fraction: None)
+    report_progress("preparing", 0.0)
     cfg = config or RetargetConfig()
     if dof not in (23, 29):
         raise ValueError(f"dof: must be 23 or 29, got {dof!r}")
@@ -662,7 +673,11 @@ def retarget(
 
     t_ik = time.perf_counter()
     ik = FrameIK(robot, scaled.roles, cfg.ik)
-    qpos = ik.solve_clip(prep.targets, src.fps)
+    # The IK is most of the time (see benchmarks/bench_retarget.py): it spans 5-85 % of the job.
+    report_progress("solving IK", 0.05)
+    qpos = ik.solve_clip(
+        prep.targets, src.fps, lambda done, total: report_progress("solving IK", 0.05 + 0.8 * done / total)
+    )
     ik_seconds = time.perf_counter() - t_ik
     qpos = smooth_qpos(robot, qpos, cfg.smoothing * src.fps)
     qpos, shift = ground_root(robot, qpos, prep.contacts.support, cfg.ground_smoothing * src.fps)
@@ -677,6 +692,7 @@ def retarget(
         source=human.source,
         description=human.description,
     )
+    report_progress("checking quality", 0.85)
     report = assess(
         robot, motion, scaled.roles, scaled.targets, self_collision=cfg.self_collision_check, ik_seconds=ik_seconds
     )

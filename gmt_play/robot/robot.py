@@ -36,6 +36,11 @@ class Robot:
         return len(self.joint_names)
 
     @property
+    def key_body_names(self) -> tuple[str, ...]:
+        """Name of each key body, in key_body_ids order (wrap_model builds them from this list)."""
+        return g1.KEY_BODY_NAMES
+
+    @property
     def joint_ranges(self) -> np.ndarray:
         jids = [self.model.joint(n).id for n in self.joint_names]
         return self.model.jnt_range[jids].copy()

@@ -18,6 +18,7 @@ from pydantic import BaseModel
 from gmt_play import __version__
 from gmt_play.server.catalog import Catalog, UploadError
 from gmt_play.server.config import ServeConfig
+from gmt_play.server.jobs import JobBoard
 from gmt_play.server.manager import SessionLimitError, SessionManager
 
 CHUNK = 1 << 20
@@ -76,7 +77,8 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
 
     app = FastAPI(title="gmt-play playground", version=__version__, lifespan=lifespan,
                   description="Run G1 tracking policies in MuJoCo from the browser.")  # fmt: skip
-    app.state.catalog, app.state.manager, app.state.config = catalog, manager, config
+    jobs = JobBoard()
+    app.state.catalog, app.state.manager, app.state.config, app.state.jobs = catalog, manager, config, jobs
 
     @app.exception_handler(KeyError)
     async def _not_found(_: Request, err: KeyError):
@@ -136,12 +138,26 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         return {**entry.public(), "root_height": [float(m.root_pos[:, 2].min()), float(m.root_pos[:, 2].max())]}
 
     @app.post("/api/motions")
-    async def upload_motion(session_id: str = Form(...), file: UploadFile = File(...), fps: float | None = Form(None)):
+    async def upload_motion(session_id: str = Form(...), file: UploadFile = File(...), fps: float | None = Form(None),
+                            job: str | None = Form(None)):  # fmt: skip
+        """Human motion (.npy MDM/HumanML3D, .bvh) is retargeted here; poll /api/jobs/{job} meanwhile."""
         manager.get(session_id)
-        data = await _read_limited(file, config.upload_limit_bytes)
-        entry = await asyncio.to_thread(catalog.upload_motion, session_id, file.filename or "", data,
-                                        config.upload_limit_bytes, fps)  # fmt: skip
+        progress = jobs.start(job, session_id, "upload")
+        try:
+            progress("receiving", 0.0)
+            data = await _read_limited(file, config.upload_limit_bytes)
+            entry = await asyncio.to_thread(catalog.upload_motion, session_id, file.filename or "", data,
+                                            config.upload_limit_bytes, fps, progress)  # fmt: skip
+        except Exception as err:
+            jobs.finish(job, str(err))
+            raise
+        jobs.finish(job)
         return entry.public()
+
+    @app.get("/api/jobs/{job_id}")
+    def job_state(job_id: str, session: str):
+        """Phase and percent of a long request this session started (upload, recording export)."""
+        return jobs.get(job_id, session)
 
     @app.delete("/api/motions/{motion_id}")
     def delete_motion(motion_id: str, session: str):
@@ -180,13 +196,14 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     def delete_session(sid: str):
         manager.get(sid)
         manager.close(sid)
+        jobs.forget_owner(sid)
         return {"closed": sid}
 
     @app.get("/api/sessions/{sid}/metrics.csv")
     async def metrics_csv(sid: str):
         rows = list(await asyncio.to_thread(lambda: manager.get(sid).metric_rows))
         buf = io.StringIO()
-        first = ["step", "motion_time"]
+        first = ["step", "motion_time", "motion", "clip_time"]
         keys = first + sorted({k for r in rows for k in r} - set(first))
         w = csv.DictWriter(buf, fieldnames=keys or ["step"])
         w.writeheader()
@@ -194,13 +211,37 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         return Response(buf.getvalue(), media_type="text/csv",
                         headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.csv"'})  # fmt: skip
 
+    @app.get("/api/sessions/{sid}/summary")
+    async def run_summary(sid: str):
+        """The current run (since the last reset, start-here, policy switch or replay): errors, falls,
+        completion, per-body errors, peak torques, as `gmt-play eval` reports a clip."""
+        return await asyncio.to_thread(lambda: manager.get(sid).summary())
+
+    @app.get("/api/sessions/{sid}/run.csv")
+    async def run_csv(sid: str):
+        """Every step of the current run: motion, clip time, errors, torque ratios, gating, falls."""
+        text = await asyncio.to_thread(lambda: manager.get(sid).run_csv())
+        return Response(text, media_type="text/csv",
+                        headers={"content-disposition": f'attachment; filename="gmt-play-run-{sid[:6]}.csv"'})  # fmt: skip
+
+    @app.get("/api/sessions/{sid}/run.json")
+    async def run_json(sid: str):
+        """The summary and every step of the current run (columns + rows, as in run.csv)."""
+        text = await asyncio.to_thread(lambda: manager.get(sid).run_json())
+        return Response(text, media_type="application/json",
+                        headers={"content-disposition": f'attachment; filename="gmt-play-run-{sid[:6]}.json"'})  # fmt: skip
+
     @app.get("/api/sessions/{sid}/recording.rrd")
-    async def recording(sid: str):
+    async def recording(sid: str, job: str | None = None):
         s = manager.get(sid)
+        progress = jobs.start(job, sid, "recording")
         try:
+            progress("writing the recording", 0.1)
             data = await asyncio.to_thread(s.recording_bytes, config.data_dir / "recordings")
         except ValueError as err:
+            jobs.finish(job, str(err))
             raise HTTPException(404, str(err)) from None
+        jobs.finish(job)
         return Response(data, media_type="application/octet-stream",
                         headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.rrd"'})  # fmt: skip
 

@@ -10,12 +10,14 @@ import hashlib
 import re
 import threading
 import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from gmt_play.motion.motion import Motion
 
 MOTION_EXTS = {".npz", ".pkl", ".csv", ".npy", ".bvh"}
+HUMAN_EXTS = {".npy", ".bvh"}  # human motion: retargeted on upload
 POLICY_EXTS = {".onnx", ".pt", ".ts", ".jit"}
 CONFIG_EXTS = {".toml", ".json"}
 
@@ -46,6 +48,7 @@ class MotionEntry:
     joint_set: str
     description: str = ""
     owner: str | None = None
+    quality: dict | None = None  # retarget quality of a human-motion upload (see retarget_summary)
 
     def public(self) -> dict:
         d = asdict(self)
@@ -73,6 +76,54 @@ class PolicyEntry:
         for k in ("path", "owner", "config"):
             d.pop(k)
         return d
+
+
+def retarget_summary(motion: Motion) -> dict:
+    """What the page shows beside a retargeted clip: the artefacts that hurt tracking most."""
+    q = dict(motion.meta.get("quality", {}))
+    frames = max(int(q.get("frames", motion.num_frames)), 1)
+    collide = int(q.get("self_collision_frames", -1))
+    return {
+        "frames": frames,
+        "self_collision_percent": None if collide < 0 else round(100.0 * collide / frames, 2),
+        "foot_skating_cm_s": _round(q.get("foot_skating_mean_cm_s")),
+        "source_foot_skating_cm_s": _round(q.get("extra", {}).get("source_foot_skating_cm_s")),
+        "joint_limit_hit_percent": round(100.0 * int(q.get("joint_limit_hit_frames", 0)) / frames, 2),
+        "penetration_mm": _round(q.get("penetration_mm")),
+        "position_error_mm": _round(q.get("position_error_mean_mm")),
+        "source_format": motion.meta.get("human", {}).get("meta", {}).get("format"),
+    }
+
+
+def _round(v, digits: int = 2):
+    return None if v is None else round(float(v), digits)
+
+
+def user_message(err: Exception, stored: Path, filename: str) -> str:
+    """An error in the page's terms: the user's file name, never a server path, and the page's own
+    fields where the command line would take an option."""
+    from gmt_play.motion.errors import MotionFormatError
+
+    if isinstance(err, MotionFormatError) and err.field == "fps" and "frame rate" in err.problem:
+        return (f"{filename}: the file does not store its frame rate; enter it in the fps field beside the "
+                "upload and upload again (Unitree CSV data is 30 fps, g1-moves 60)")  # fmt: skip
+    text = str(err)
+    for p in (stored.resolve(), stored, stored.with_suffix(".npz")):
+        text = text.replace(str(p), filename)
+    text = re.sub(r"give it with --fps N \(fps=N in Python\)", "enter it in the fps field beside the upload", text)
+    text = re.sub(r"give a policy config with --config \([^)]*\)",
+                  "choose its config file (TOML/JSON, see docs/policy_config.md) in the config field and upload both",
+                  text)  # fmt: skip
+    # Anything still shaped like an absolute path is the server's business, not the user's.
+    return re.sub(r"(?<![\w.])/(?:[\w.-]+/)+[\w.-]*", "<file>", text)
+
+
+def unrunnable_reason(kind: str) -> str | None:
+    """Why the playground cannot run a policy of this kind (None: it can)."""
+    if kind == "mjlab":
+        return ("this is an mjlab tracking policy: it tracks the one motion baked into it, and the playground "
+                "runs policies that take any motion as input (gmt-play/GMT-style); try it with gmt-play play")  # fmt: skip
+    return None
 
 
 def _id(prefix: str, key: str) -> str:
@@ -148,6 +199,10 @@ class Catalog:
         sidecar = next((str(path.with_suffix(e)) for e in CONFIG_EXTS if path.with_suffix(e).exists()), None)
         config = config or sidecar
         loaded = load_policy(path, config=config)
+        if source == "uploaded":
+            reason = unrunnable_reason(loaded.kind)
+            if reason is not None:
+                raise ValueError(f"{path.name}: {reason}")
         card = path.with_suffix(".md")
         desc = card.read_text().strip().splitlines()[0].lstrip("# ") if card.exists() else ""
         has_gating = bool(getattr(loaded.policy, "gating_name", None)) or bool(loaded.config.gating_output)
@@ -230,39 +285,55 @@ class Catalog:
         return path
 
     def upload_motion(
-        self, owner: str, filename: str, data: bytes, limit: int, fps: float | None = None
-    ) -> MotionEntry:
+        self, owner: str, filename: str, data: bytes, limit: int, fps: float | None = None,
+        progress: Callable[[str, float], None] | None = None,
+    ) -> MotionEntry:  # fmt: skip
+        """Store, read and list an upload. Human motion (.npy, .bvh) is retarget to the G1 here and
+        stored as a native .npz, so every later reader (session processes included) sees a G1 motion."""
+        report = progress or (lambda phase, fraction: None)
+        report("reading", 0.0)
         path = self._store(owner, filename, data, MOTION_EXTS, limit)
         name = _slug(Path(filename).stem)
+        quality = None
         try:
-            motion = self._read_upload(path, fps)
-        except (ValueError, OSError) as err:
+            if path.suffix in HUMAN_EXTS:
+                motion = self._retarget_upload(path, fps, report)
+                quality = retarget_summary(motion)
+                stored = path.with_suffix(".npz")
+                from gmt_play.motion.io import save_motion
+
+                report("saving", 0.97)
+                save_motion(motion.copy(name=name), stored)
+                path.unlink()
+                path = stored
+            else:
+                from gmt_play.motion.io import load_motion
+
+                motion = load_motion(path, fps=fps)
+        except (ValueError, OSError, TypeError) as err:
             path.unlink(missing_ok=True)
-            # Name the user's file, not our storage path.
-            raise UploadError(str(err).replace(str(path), filename)) from None
+            path.with_suffix(".npz").unlink(missing_ok=True)
+            raise UploadError(user_message(err, path, filename)) from None
         with self._lock:
             e = MotionEntry(
                 id=_id("m", f"{owner}:{path}"), name=name, category="uploaded", source="uploaded", path=str(path),
                 fps=float(motion.fps), frames=motion.num_frames, duration=float(motion.duration),
-                joint_set=motion.joint_set, description=motion.description, owner=owner,
+                joint_set=motion.joint_set, description=motion.description, owner=owner, quality=quality,
             )  # fmt: skip
             self.motions[e.id] = e
             self._cache[e.id] = motion.copy(name=name)
         return e
 
     @staticmethod
-    def _read_upload(path: Path, fps: float | None) -> Motion:
-        if path.suffix in (".npy", ".bvh"):
-            try:
-                from gmt_play.retarget.load import load_human_motion  # the retargeting issue provides it
-            except ImportError:
-                raise ValueError(
-                    f"{path}: {path.suffix} files need retargeting, which this version does not have yet"
-                ) from None
-            return load_human_motion(path)
-        from gmt_play.motion.io import load_motion
+    def _retarget_upload(path: Path, fps: float | None, report: Callable[[str, float], None]) -> Motion:
+        from gmt_play.retarget.readers import detect_human_format, load_human
+        from gmt_play.retarget.retarget import retarget
 
-        return load_motion(path, fps=fps)
+        # Only the frame rate can come from the page; it applies where the file does not store one.
+        options = {"fps": fps} if fps and detect_human_format(path) == "humanml3d" else {}
+        human = load_human(path, **options)
+        motion, _ = retarget(human, progress=lambda phase, f: report(phase, 0.02 + 0.95 * f))
+        return motion
 
     def delete_motion(self, motion_id: str, owner: str) -> None:
         with self._lock:
@@ -288,7 +359,7 @@ class Catalog:
             path.unlink(missing_ok=True)
             if config:
                 Path(config).unlink(missing_ok=True)
-            raise UploadError(str(err).replace(str(path), filename)) from None
+            raise UploadError(user_message(err, path, filename)) from None
 
     def forget_owner(self, owner: str) -> None:
         """Drop a closed session's uploads from the lists and the disk."""

@@ -37,7 +37,9 @@ class LiveReference:
 
     def __init__(self, motions: list[Motion], robot: Robot, loop: bool = True):
         self.robot = robot
-        self.lib = MotionLib(motions, robot, dtype=np.float64)
+        # The library's own dtype (float32), as `gmt-play eval` and training sample clips: a float64
+        # library moves the reference by float32 rounding, which is enough to change the numbers.
+        self.lib = MotionLib(motions, robot)
         self.loop = loop
         self.heading = 0.0  # extra yaw on top of every segment (radians)
         self.override: dict[int, float] = {}  # joint index -> target angle
@@ -76,12 +78,14 @@ class LiveReference:
         passes = np.floor(max(around - s.start, 0.0) / d) if self.loop and d > 0 else 0.0
         return s.start + passes * d + clip_t
 
-    def state(self, times: np.ndarray) -> MotionState:
+    def state(self, times: np.ndarray, wrap: bool | None = None) -> MotionState:
+        """The reference at session times; past the end of the clip it wraps (`wrap`, default: when
+        looping) or holds the last frame."""
         with self._lock:
             times = np.asarray(times, dtype=np.float64)
             seg = self.segment
             local = times - seg.start
-            st = self.lib.query(np.full(times.shape, seg.clip), local, loop=self.loop)
+            st = self.lib.query(np.full(times.shape, seg.clip), local, loop=self.loop if wrap is None else wrap)
             st = self._place(st, seg)
             if seg.from_state is not None and seg.blend > 0:
                 st = self._blend(st, seg, local)
@@ -91,6 +95,10 @@ class LiveReference:
 
     def body_pose(self, body: str, times: np.ndarray):
         raise ValueError(f"the playground reference has no pose for body {body!r}")
+
+    def policy_view(self) -> PolicyView:
+        """What the simulator (the policy's observation) reads; see PolicyView."""
+        return PolicyView(self)
 
     # -- edits -----------------------------------------------------------------------------------
 
@@ -109,7 +117,7 @@ class LiveReference:
     def add_motion(self, motion: Motion) -> int:
         """Append a clip to the library (for switching to it); returns its index."""
         with self._lock:
-            self.lib = MotionLib([*self.lib.motions, motion], self.robot, dtype=np.float64)
+            self.lib = MotionLib([*self.lib.motions, motion], self.robot)
             return self.lib.num_clips - 1
 
     def set_heading(self, degrees: float) -> None:
@@ -179,3 +187,25 @@ class LiveReference:
             mujoco.mj_kinematics(self.robot.model, self._data)
             keys[i] = self.robot.key_body_positions(self._data)
         return replace(st, joint_pos=joints, key_body_pos=keys.reshape(st.key_body_pos.shape))
+
+
+class PolicyView:
+    """The live reference as the policy reads it: its look-ahead past the end of a clip wraps to
+    the clip's start whether or not the playground loops, as `gmt-play eval` reads a clip
+    (`LibReference`, time modulo the clip length). Holding the last frame instead changes what the
+    policy sees over the last seconds of every non-looping clip (its future window: 2 s for
+    gmt-play's spec), so the same policy would score differently here and in `gmt-play eval`.
+    What is drawn (the ghost) and blended from still holds the last frame."""
+
+    def __init__(self, live: LiveReference):
+        self.live = live
+
+    @property
+    def duration(self) -> float:
+        return self.live.duration
+
+    def state(self, times: np.ndarray) -> MotionState:
+        return self.live.state(times, wrap=True)
+
+    def body_pose(self, body: str, times: np.ndarray):
+        return self.live.body_pose(body, times)

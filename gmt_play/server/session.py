@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gmt_play import quat
-from gmt_play.metrics import step_errors
 from gmt_play.motion.library import MotionState
 from gmt_play.robot.robot import load_robot
+from gmt_play.server.catalog import unrunnable_reason
 from gmt_play.server.live_reference import LiveReference
+from gmt_play.server.run_log import RunInfo, RunLog, StepMetrics, planned_steps, step_metrics
 from gmt_play.server.scene import SessionScene
 from gmt_play.sim.loop import Episode, Simulator, StepRecord, build_robot
 from gmt_play.sim.options import SimOptions
@@ -28,7 +29,6 @@ KINEMATIC_DT = 0.02
 # viser flushes scene updates to browsers at about 30 Hz whatever we send, so drawing every control
 # step (50 Hz) would only burn CPU; the state stream stays at the control rate.
 VIEW_HZ = 30.0
-ERROR_KEYS = ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe")
 
 
 @dataclass
@@ -77,6 +77,7 @@ class PlaygroundSession:
         self.on_upload = on_upload  # (name, bytes) -> None: hands a 3D-view upload to the API process
         self.upload_limit = upload_limit
         self._setup(motion_id, policy_id)
+        self._start_run(0.0)  # the thread starts it again at its first reset; summary() works meanwhile
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
         self._thread.start()
 
@@ -85,19 +86,19 @@ class PlaygroundSession:
     def _setup(self, motion_id: str, policy_id: str | None) -> None:
         from gmt_play.policy.load import load_policy
 
+        # Everything that can fail comes before the first assignment: a policy that cannot run leaves
+        # the running one (and what the page shows of it, such as the gating panel) as it was.
         entry, motion = self.catalog.get_motion(motion_id, self.id)
-        loaded = None
+        loaded, policy_entry = None, None
         if policy_id is not None:
-            self.policy_entry = self.catalog.get_policy(policy_id, self.id)
-            loaded = load_policy(self.policy_entry.path, config=self.policy_entry.config)
+            policy_entry = self.catalog.get_policy(policy_id, self.id)
+            loaded = load_policy(policy_entry.path, config=policy_entry.config)
             if loaded.kind == "mjlab":
-                raise ValueError(
-                    "mjlab tracking policies carry their own motion; the playground runs gmt-play/GMT-style policies"
-                )
+                raise ValueError(unrunnable_reason(loaded.kind))
             robot = build_robot(loaded)
         else:
-            self.policy_entry = None
             robot = load_robot("g1_23dof")
+        self.policy_entry = policy_entry
         if self.scene is None or self.scene.robot.variant != robot.variant:
             old, self.scene = self.scene, SessionScene(robot, f"gmt-play · {self.id[:6]}", self.view_port)
             self.scene.upload_button.on_upload(self._on_view_upload)
@@ -106,7 +107,7 @@ class PlaygroundSession:
         self.robot = robot  # same joint layout as the scene's robot: the scene draws this robot's qpos
         self.motion_ids = [motion_id]
         self.reference = LiveReference([motion], robot)
-        self.sim = None if loaded is None else Simulator(loaded, self.reference, robot, SimOptions())
+        self.sim = None if loaded is None else Simulator(loaded, self.reference.policy_view(), robot, SimOptions())
         self.motion_entry = entry
         self.latest = {}  # no stale errors or gating from a previous policy
         self.motion_time = 0.0
@@ -220,14 +221,33 @@ class PlaygroundSession:
 
     # -- simulation ----------------------------------------------------------------------------------
 
-    def _reset(self, start_time: float) -> None:
+    def _reset(self, start_time: float, new_run: bool = True) -> None:
         self._rtf_reset = True
         self.motion_time = float(start_time)
         self.status, self.reason = "running", None
         if self.sim is not None:
             self.sim.reset(start_time=self.motion_time)
+        if new_run:
+            self._start_run(self.motion_time)
         self._next_push = self.motion_time + self.random_push_interval
         self._draw()
+
+    def _start_run(self, start_time: float) -> None:
+        """A new run (summary and per-step log) from `start_time` on the current clip."""
+        ref = self.reference
+        clip_t = ref.clip_time(start_time)
+        info = RunInfo(
+            mode=self.mode, policy=None if self.policy_entry is None else self.policy_entry.name,
+            joint_names=tuple(self.sim.cfg.joint_names if self.sim is not None else self.robot.joint_names),
+            key_body_names=tuple(self.robot.key_body_names), control_dt=self.control_dt,
+            start_motion_time=float(start_time), start_clip_time=clip_t,
+        )  # fmt: skip
+        run = RunLog(info)
+        run.begin_motion(self.motion_entry.name, planned_steps(self._clip_duration() - clip_t, self.control_dt))
+        self.run = run
+
+    def _clip_duration(self) -> float:
+        return float(self.reference.lib.durations[self.reference.segment.clip])
 
     def _robot_state(self) -> MotionState:
         """The robot's current pose as a one-frame MotionState (for blends on motion switches)."""
@@ -248,6 +268,7 @@ class PlaygroundSession:
             self.reference.add_motion(motion)
         self.reference.switch(self.motion_ids.index(motion_id), self.motion_time, self._robot_state(), blend)
         self.motion_entry = entry
+        self.run.begin_motion(entry.name, planned_steps(self._clip_duration(), self.control_dt))
 
     def _push(self, direction_deg: float, strength: float) -> None:
         if self.sim is None:
@@ -280,13 +301,15 @@ class PlaygroundSession:
         self.step_count += 1
         self.records.append(rec)
         reason = self.sim.check(rec)
+        m = step_metrics(rec, self.sim.qadr, self.sim.tau_max, self.sim.jrange)
+        self.run.record(self.step_count, rec.motion_time, self.reference.clip_time(rec.motion_time), m, reason)
         if reason is not None:
             self.status, self.reason, self.playing = "failed", reason, False
         self._draw(throttle=reason is None)
-        self._publish(rec)
+        self._publish(m)
         if reason is not None and self.auto_reset:
             self.reference.restart()
-            self._reset(0.0)
+            self._reset(0.0, new_run=False)  # the fall stays in this run, as one of its events
             self.playing = True
 
     def _ghost_qpos(self) -> np.ndarray:
@@ -309,7 +332,7 @@ class PlaygroundSession:
         else:
             self.scene.update(self.sim.data.qpos.copy(), ghost)
 
-    def _publish(self, rec: StepRecord | None) -> None:
+    def _publish(self, m: StepMetrics | None) -> None:
         msg = {
             "seq": self.seq + 1,
             "step": self.step_count,
@@ -324,22 +347,17 @@ class PlaygroundSession:
             "rtf": round(self.rtf, 3),
             "wall": time.time(),
         }
-        if rec is not None:
-            e = step_errors(
-                rec.key_body[None], rec.ref_key_body[None], rec.qpos[None, :3], rec.ref_root_pos[None],
-                rec.qpos[None, 3:7], rec.ref_root_quat[None], rec.qpos[None][:, self.sim.qadr], rec.ref_dof_pos[None],
-                rec.root_lin_vel[None], rec.ref_lin_vel[None], np.array([rec.yaw_rate]), np.array([rec.ref_yaw_rate]),
-            )  # fmt: skip
-            errors = {k: round(float(getattr(e, k)[0]), 5) for k in ERROR_KEYS}
-            ratio = np.abs(rec.torque) / np.maximum(self.sim.tau_max, 1e-9)
+        if m is not None:
+            errors = {k: round(v, 5) for k, v in m.error_dict().items()}
             msg.update(
                 errors=errors,
-                gating=None if rec.gating is None else [round(float(g), 4) for g in rec.gating],
-                torque_ratio=[round(float(r), 3) for r in ratio],
+                gating=None if m.gating is None else [round(float(g), 4) for g in m.gating],
+                torque_ratio=[round(float(r), 3) for r in m.torque_ratio],
             )
-            self.metric_rows.append({"step": self.step_count, "motion_time": self.motion_time, **errors,
-                                     "max_torque_ratio": float(ratio.max()),
-                                     **({f"gate_{i}": float(g) for i, g in enumerate(rec.gating)} if rec.gating is not None else {})})  # fmt: skip
+            self.metric_rows.append({"step": self.step_count, "motion_time": self.motion_time,
+                                     "motion": self.motion_entry.name, "clip_time": msg["clip_time"], **errors,
+                                     "max_torque_ratio": float(m.torque_ratio.max()),
+                                     **({f"gate_{i}": float(g) for i, g in enumerate(m.gating)} if m.gating is not None else {})})  # fmt: skip
         else:
             msg.update(errors=None, gating=None, torque_ratio=None)
         with self.new_message:
@@ -422,6 +440,18 @@ class PlaygroundSession:
             "duration": float(self.reference.lib.durations[self.reference.segment.clip]),
             **{k: latest.get(k) for k in ("seq", "step", "errors", "gating", "torque_ratio")},
         }  # fmt: skip
+
+    def summary(self) -> dict:
+        """The current run's summary (see run_log), with the session's status."""
+        return {**self.run.summary(), "status": self.status, "reason": self.reason}
+
+    def run_csv(self) -> str:
+        """Every stored step of the current run as CSV."""
+        return self.run.csv_text()
+
+    def run_json(self) -> str:
+        """The current run's summary and every stored step, as JSON text."""
+        return self.run.json_text(self.summary())
 
     def episode(self) -> Episode:
         return Episode(records=list(self.records), reason=self.reason or "session")

@@ -92,6 +92,12 @@ def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries:
                 result = {**session.state(), "view_clients": session.scene.num_clients()}
             elif action == "metrics":
                 result = list(session.metric_rows)
+            elif action == "summary":
+                result = session.summary()
+            elif action == "run_csv":
+                result = session.run_csv()
+            elif action == "run_json":
+                result = session.run_json()
             elif action == "recording":
                 result = session.recording_bytes(args["data_dir"])
             else:
@@ -246,6 +252,16 @@ class RemoteSession:
     @property
     def metric_rows(self) -> list[dict]:
         return self.call("metrics")
+
+    def summary(self) -> dict:
+        return self.call("summary")
+
+    # An hour-long run formats for seconds: the exports get the recording's time limit.
+    def run_csv(self) -> str:
+        return self.call("run_csv", timeout=120)
+
+    def run_json(self) -> str:
+        return self.call("run_json", timeout=120)
 
     def recording_bytes(self, data_dir: Path) -> bytes:
         return self.call("recording", timeout=120, data_dir=str(data_dir))

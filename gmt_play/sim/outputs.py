@@ -72,37 +72,47 @@ def write_dump(ep: Episode, sim: Simulator, path: str | Path) -> Path:
 
 
 def write_recording(ep: Episode, sim: Simulator, path: str | Path, name: str = "gmt-play") -> Path:
-    """Rerun recording: robot and reference key bodies and roots, errors, gating, torques over time."""
+    """Rerun recording: robot and reference key bodies and roots, errors, gating, torques over time.
+
+    Sent as columns (one call per entity for the whole episode): logging step by step took ~8 ms a
+    step, 23 s for a minute at 50 Hz.
+    """
     import rerun as rr
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(application_id="gmt-play", recording_id=name)
     rec.save(str(path))
+    if not ep.records:
+        rec.flush()
+        return path
     errs = episode_errors(ep, sim)
-    names = list(sim.cfg.joint_names)
-    for i, r in enumerate(ep.records):
-        rec.set_time("step", sequence=i)
-        rec.set_time("time", duration=r.time)
-        rec.log("world/robot/key_bodies", rr.Points3D(r.key_body, radii=0.03, colors=[[230, 120, 30]]))
-        rec.log("world/reference/key_bodies", rr.Points3D(r.ref_key_body, radii=0.03, colors=[[80, 160, 255]]))
-        rec.log(
-            "world/robot/root",
-            rr.Transform3D(translation=r.qpos[:3], quaternion=rr.Quaternion(xyzw=np.r_[r.qpos[4:7], r.qpos[3]])),
-        )
-        rec.log(
-            "world/reference/root",
-            rr.Transform3D(
-                translation=r.ref_root_pos,
-                quaternion=rr.Quaternion(xyzw=np.r_[r.ref_root_quat[1:], r.ref_root_quat[0]]),
-            ),
-        )
-        for key in ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe"):
-            rec.log(f"errors/{key}", rr.Scalars([float(getattr(errs, key)[i])]))
-        if r.gating is not None:
-            for k, g in enumerate(r.gating):
-                rec.log(f"gating/expert_{k}", rr.Scalars([float(g)]))
-        for j, n in enumerate(names):
-            rec.log(f"torque/{n}", rr.Scalars([float(r.torque[j])]))
+    n = len(ep.records)
+    times = [rr.TimeColumn("step", sequence=np.arange(n)), rr.TimeColumn("time", duration=ep.stack("time"))]
+
+    def send(entity: str, columns) -> None:
+        rr.send_columns(entity, indexes=times, columns=columns, recording=rec)
+
+    for who, key, color in (("robot", "key_body", [230, 120, 30]), ("reference", "ref_key_body", [80, 160, 255])):
+        pts = ep.stack(key)  # (n, K, 3)
+        k = pts.shape[1]
+        send(
+            f"world/{who}/key_bodies",
+            rr.Points3D.columns(positions=pts.reshape(-1, 3), radii=np.full(n * k, 0.03, np.float32),
+                                colors=np.tile(np.array(color, np.uint8), (n * k, 1))).partition([k] * n),
+        )  # fmt: skip
+    qpos = ep.stack("qpos")
+    ref_quat = ep.stack("ref_root_quat")
+    for who, pos, wxyz in (("robot", qpos[:, :3], qpos[:, 3:7]), ("reference", ep.stack("ref_root_pos"), ref_quat)):
+        send(f"world/{who}/root", rr.Transform3D.columns(translation=pos, quaternion=np.c_[wxyz[:, 1:], wxyz[:, :1]]))
+    for key in ("E_mpkpe", "E_mpjpe", "E_vel", "E_yaw_vel", "global_mpkpe"):
+        send(f"errors/{key}", rr.Scalars.columns(scalars=np.asarray(getattr(errs, key), np.float64)))
+    if ep.records[0].gating is not None:
+        gates = ep.stack("gating")
+        for k in range(gates.shape[1]):
+            send(f"gating/expert_{k}", rr.Scalars.columns(scalars=gates[:, k].astype(np.float64)))
+    torque = ep.stack("torque")
+    for j, joint in enumerate(sim.cfg.joint_names):
+        send(f"torque/{joint}", rr.Scalars.columns(scalars=torque[:, j].astype(np.float64)))
     rec.flush()
     return path

@@ -1,0 +1,118 @@
+"""Human motion uploaded in a real browser, as a user does it: the page shows progress while the file
+is retargeted, shows the retarget report beside the clip, and the shipped policy tracks the clip in
+the session's simulation. `gmt-play serve` runs on its built-in defaults (the shipped policies)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import SHARED
+from test_browser import CHROMIUM_ARGS, POLL_MS, TIMEOUT_MS, _free_port, _motion_id, _text, _wait_healthy
+
+from gmt_play.motion.formats.native import read_native
+from gmt_play.retarget.synthetic_human import humanml3d_bytes, mdm_results_bytes
+
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
+from test_browser import CHROMIUM  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)")
+
+
+def _walk(seconds: float):
+    path = REPO / "motions" / "walk_forward.npz"
+    m = read_native(path, np.load(path, allow_pickle=False))
+    n = int(seconds * m.fps)
+    return m.copy(root_pos=m.root_pos[:n], root_quat_wxyz=m.root_quat_wxyz[:n], joint_pos=m.joint_pos[:n],
+                  body_pos=None, body_names=None)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    if not (REPO / "policies" / "gmt_g1_default.onnx").exists():
+        pytest.skip("the shipped default policy is absent")
+    tmp = tmp_path_factory.mktemp("uploads")
+    port = _free_port()
+    log = tmp / "serve.log"
+    cmd = [sys.executable, "-m", "gmt_play.cli", "serve", "--port", str(port), "--data-dir", str(tmp / "data"),
+           "--max-sessions", "1"]  # fmt: skip
+    with log.open("w") as out:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        _wait_healthy(url, proc, log)
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+            page.set_default_timeout(TIMEOUT_MS)
+            errors: list[str] = []
+            page.on("pageerror", lambda err: errors.append(str(err)))
+            page.goto(url, wait_until="domcontentloaded")
+            page.wait_for_function("document.getElementById('mode').textContent === 'sim'")
+            # Every text the upload status line shows, to see the progress that passed.
+            page.evaluate("""() => {
+                window.__statuses = [];
+                const el = document.getElementById('upload-status');
+                new MutationObserver(() => window.__statuses.push(el.textContent))
+                    .observe(el, {childList: true, characterData: true, subtree: true});
+            }""")
+            yield page
+            assert not errors, f"uncaught errors in the page: {errors}"
+            browser.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def _files() -> list:
+    made = [
+        pytest.param("walk_joints.npy", lambda: humanml3d_bytes(_walk(4.0)), "walk_joints", True, id="humanml3d"),
+        pytest.param("results.npy", lambda: mdm_results_bytes(_walk(4.0)), "results", True, id="mdm-made"),
+    ]
+    shared = [
+        ("data/human/mdm/toolbox_results.npy", "toolbox_results"),
+        ("data/human/bvh_cmu/131_01.bvh", "131_01"),
+        ("data/human/bvh_cmu/scaled_131_01.bvh", "scaled_131_01"),
+    ]
+    for rel, name in shared:
+        path = SHARED / rel
+        marks = [] if path.exists() else [pytest.mark.skip(reason=f"reference data {path} is absent")]
+        made.append(pytest.param(Path(rel).name, path.read_bytes, name, False, id=name, marks=marks))
+    return made
+
+
+@pytest.mark.parametrize("filename, data, name, stays_up", _files())
+def test_human_motion_upload_shows_progress_and_is_tracked(served, filename, data, name, stays_up):
+    page = served
+    page.evaluate("() => { window.__statuses = []; }")
+    page.set_input_files("#motion-upload", files=[{"name": filename, "mimeType": "application/octet-stream",
+                                                   "buffer": data()}])  # fmt: skip
+    page.wait_for_function("document.getElementById('upload-status').textContent.startsWith('added')")
+    statuses = page.evaluate("() => window.__statuses")
+    assert any("%" in s for s in statuses), statuses  # progress was shown while it worked
+    assert page.is_enabled("#motion-upload")  # and the upload control is back
+
+    page.select_option("#motion-select", _motion_id(page, name))
+    page.wait_for_function(f"document.getElementById('motion-name').textContent === {name!r}", polling=POLL_MS)
+    assert "self-collision" in _text(page, "#motion-quality") and page.is_visible("#motion-quality")
+    page.click("#reset")
+    start = int(_text(page, "#step-count") or 0)
+    # The policy runs on the uploaded clip: steps advance and the tracking errors are live numbers,
+    # until the clip ends or the robot falls (the status then names the reason).
+    page.wait_for_function(
+        "!isNaN(parseFloat(document.getElementById('err-E_mpkpe').textContent)) && ("
+        f"Number(document.getElementById('step-count').textContent) > {start + 40}"
+        " || /failed — \\w/.test(document.getElementById('status').textContent))",
+        polling=POLL_MS,
+    )
+    if stays_up:  # the robot's own motion, retargeted back: the shipped policy tracks it upright
+        assert _text(page, "#status").startswith("running"), _text(page, "#status")
+        assert float(_text(page, "#err-E_mpkpe")) < 150.0
