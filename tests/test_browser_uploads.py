@@ -113,6 +113,13 @@ def test_human_motion_upload_shows_progress_and_is_tracked(served, filename, dat
         " || /failed — \\w/.test(document.getElementById('status').textContent))",
         polling=POLL_MS,
     )
+    # The run summary panel follows the run (refreshed on demand here rather than waiting for its timer).
+    page.click("#summary-refresh")
+    page.wait_for_function(
+        f"document.getElementById('summary').textContent.startsWith({name!r})"
+        " && document.getElementById('summary').textContent.includes('completion')",
+        polling=POLL_MS,
+    )
     if stays_up:  # the robot's own motion, retargeted back: the shipped policy tracks it upright
         assert _text(page, "#status").startswith("running"), _text(page, "#status")
         assert float(_text(page, "#err-E_mpkpe")) < 150.0

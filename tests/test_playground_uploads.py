@@ -155,7 +155,7 @@ def test_user_message_rewrites_cli_hints(tmp_path):
                      "--config (a built-in name such as 'gmt', or a TOML/JSON file; see docs/policy_config.md)")  # fmt: skip
     text = user_message(err, stored, "mine.onnx")
     assert text.startswith("mine.onnx:") and "config field" in text and "--config" not in text
-    assert user_message(ValueError("/srv/x/y/z.npz is broken"), stored, "a.npz") == "<file> is broken"
+    assert user_message(ValueError("/srv/x/y/z.npz is broken"), stored, "a.npz") == "z.npz is broken"
 
 
 def test_mjlab_policy_is_refused_at_upload_with_the_reason(client):
@@ -173,3 +173,24 @@ def test_catalog_upload_error_is_an_upload_error(tmp_path):
     with pytest.raises(UploadError, match="fps field"):
         catalog.upload_motion("0" * 32, "m.csv", b"0,0,0.75,1,0,0,0" + b",0" * 23 + b"\n", 1 << 20)
     assert not any((tmp_path / "data" / "uploads" / ("0" * 32)).iterdir())  # nothing left behind
+
+
+def test_a_policy_that_cannot_run_leaves_the_running_one_and_its_gating(tmp_path):
+    """Switching to an mjlab policy (listed from a folder, not uploaded) fails with the reason, no path;
+    the session keeps its policy, and the state's gating says what runs."""
+    from server_helpers import gating_policy
+
+    mjlab = shared_path("data", "policies", "mjlab_B_Fence1", "B_Fence1.onnx")
+    policies = tmp_path / "policies"
+    gating_policy(policies)
+    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies, max_sessions=1)
+    app = create_app(cfg)
+    ref = app.state.catalog.add_policy_file(mjlab)
+    with TestClient(app) as c:
+        st = c.post("/api/sessions", json={}).json()
+        assert st["policy"]["has_gating"]
+        r = c.post(f"/api/sessions/{st['id']}/control", json={"action": "policy", "policy_id": ref.id})
+        assert r.status_code == 400 and "baked" in r.json()["detail"]
+        assert not PATHLIKE.search(r.json()["detail"]), r.json()
+        after = c.get(f"/api/sessions/{st['id']}").json()
+        assert after["policy"]["id"] == st["policy"]["id"] and after["gating_message"] is None

@@ -5,7 +5,8 @@
 The policy is --policy, else the first policy in policies/, else a generated untrained MoE policy
 (zero actions, gating from normalised observations, so the gating plot moves): that one cannot
 balance, so the session runs slowed down (--speed 0.1) and the shot is taken before it tips over,
-at --pause-at 0.8 s of motion time. docs/img/playground.png is the generated policy on arm_circles.
+at --pause-at 0.8 s of motion time. docs/img/playground.png is the shipped default policy on
+walk_forward at 2.5 s (`--motion walk_forward --pause-at 2.5`).
 Needs Playwright's python package and a system chromium (`apt-get install chromium`); WebGL runs
 in software (swiftshader), so the page gets several seconds to draw.
 """
@@ -215,7 +216,12 @@ def main() -> None:
     p.add_argument("--pause-at", type=float, default=None,
                    help="motion time (s) of the shot (default 10, 1.0 for the test policy)")  # fmt: skip
     p.add_argument("--wait", type=float, default=4.0, help="seconds for the paused view to render")
-    p.add_argument("--zoom", type=int, default=4, help="mouse-wheel steps to zoom the 3D view in")
+    p.add_argument(
+        "--zoom",
+        type=int,
+        default=0,
+        help="mouse-wheel steps to zoom the 3D view in (the page's first view frames the robot)",
+    )
     p.add_argument("--width", type=int, default=1280)
     p.add_argument("--height", type=int, default=800)
     p.add_argument("--out", default="docs/img/playground.png")

@@ -30,8 +30,10 @@
  *              #download-status
  *   readouts   #motion-name, #motion-time (clip time), #motion-duration, #rtf, #status, #err-E_mpkpe, #err-E_mpjpe, #err-E_vel,
  *              #err-E_yaw_vel, #gating-values ("0.12 0.55 0.33"), #torque-max, #msg-rate, #step-count
+ *   summary    #summary-box, #summary (completion, falls, errors, per body, torque), #summary-refresh,
+ *              #download-run-csv, #download-run-json (the whole run)
  *   plots      #gating-plot, #gating-legend, #gating-message, #errors-message, #plot-E_mpkpe,
- *              #plot-E_mpjpe, #plot-E_vel, #plot-E_yaw_vel, #torque-plot
+ *              #plot-E_mpjpe, #plot-E_vel, #plot-E_yaw_vel, #plot-global_mpkpe, #torque-plot
  */
 "use strict";
 
@@ -46,6 +48,7 @@ const ERRORS = [
   { key: "E_mpjpe", unit: "rad", digits: 3 },
   { key: "E_vel", unit: "m/s", digits: 3 },
   { key: "E_yaw_vel", unit: "rad/s", digits: 3 },
+  { key: "global_mpkpe", unit: "mm", digits: 1 },
 ];
 const EXPERT_COLORS = ["#2563eb", "#f97316", "#16a34a", "#9333ea", "#e11d48", "#0891b2", "#ca8a04", "#64748b"];
 const TORQUE_WARN = 0.9;
@@ -267,6 +270,9 @@ async function start() {
   loadView(st);
   $("download-csv").href = `/api/sessions/${st.id}/metrics.csv`;
   $("download-rrd").href = `/api/sessions/${st.id}/recording.rrd`;
+  $("download-run-csv").href = `/api/sessions/${st.id}/run.csv`;
+  $("download-run-json").href = `/api/sessions/${st.id}/run.json`;
+  app.summaryStatus = null;
   buildOverride(st.arm_joints);
   applyState(st, true);
   connectStream();
@@ -327,6 +333,10 @@ function applyState(st, initial = false) {
   rrd.title = st.mode === "sim" ? "rerun recording of the last 60 s" : "simulated sessions only";
   $("queue-server").textContent = st.queue.length ? st.queue.map(motionName).join(" → ") : "empty";
   updateBanner();
+  if (st.status !== app.summaryStatus || Date.now() - (app.summaryAt || 0) > 5000) {
+    app.summaryStatus = st.status;
+    loadSummary();
+  }
   if (!before || before.motion.id !== st.motion.id) showCurrentMotion(st.motion);
   if (initial) setControlsFromState(st);
 }
@@ -925,6 +935,75 @@ async function downloadWithProgress(link, label) {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Run summary
+
+const loadSummary = latestOnly(async () => {
+  const sid = app.sid;
+  if (!sid) return;
+  app.summaryAt = Date.now();
+  try {
+    const summary = await api(`/api/sessions/${sid}/summary`);
+    if (sid === app.sid) renderSummary(summary);
+  } catch (err) {
+    if (err.status !== 404) $("summary").textContent = `summary unavailable: ${err.message}`;
+  }
+});
+
+function el(tag, text, cls = "") {
+  const e = document.createElement(tag);
+  e.textContent = text;
+  if (cls) e.className = cls;
+  return e;
+}
+
+/** Top `n` entries of {name: value} by value, largest first. */
+function topEntries(obj, n, value = (v) => v) {
+  return Object.entries(obj || {})
+    .sort((a, b) => value(b[1]) - value(a[1]))
+    .slice(0, n);
+}
+
+function renderSummary(s) {
+  const box = $("summary");
+  if (!s || s.mode !== "sim" || !s.steps) {
+    box.replaceChildren(el("div", s && s.mode === "kinematic" ? "kinematic playback: nothing simulated" : "no simulated steps yet"));
+    return;
+  }
+  const pct = (v) => (v === null || v === undefined ? "—" : `${(100 * v).toFixed(1)} %`);
+  const head = el(
+    "div",
+    `${s.motions.join(" → ")} · ${s.seconds.toFixed(1)} s simulated · completion ${pct(s.completion)} · ` +
+      `${s.falls.length ? `${s.falls.length} fall${s.falls.length > 1 ? "s" : ""}` : "no falls"}`,
+    s.falls.length ? "bad" : "good",
+  );
+  const rows = [head];
+  for (const f of s.falls.slice(0, 5)) {
+    rows.push(el("div", `fall at ${f.clip_time.toFixed(2)} s of ${f.motion}: ${f.reason}`, "fall"));
+  }
+  const table = document.createElement("table");
+  table.className = "summary-table";
+  table.append(el("tr", ""));
+  table.rows[0].append(el("th", "error"), el("th", "mean"), el("th", "max"));
+  for (const { key, unit, digits } of ERRORS) {
+    const e = s.errors[key] || {};
+    const tr = document.createElement("tr");
+    tr.append(el("td", `${key} (${unit})`), el("td", fmt(e.mean, digits)), el("td", fmt(e.max, digits)));
+    table.append(tr);
+  }
+  rows.push(table);
+  const bodies = topEntries(s.per_body, 3, (v) => v.global_mm)
+    .map(([name, v]) => `${name} ${v.local_mm.toFixed(0)}/${v.global_mm.toFixed(0)}`)
+    .join(", ");
+  if (bodies) rows.push(el("div", `worst bodies (local/global mm): ${bodies}`));
+  const joints = topEntries(s.peak_torque_ratio, 3)
+    .map(([name, v]) => `${shortJoint(name)} ${(100 * v).toFixed(0)} %`)
+    .join(", ");
+  if (joints) rows.push(el("div", `peak torque / limit: ${joints}`));
+  if (s.truncated) rows.push(el("div", "rows past the first hour are summarised but not exported"));
+  box.replaceChildren(...rows);
+}
+
+// ---------------------------------------------------------------------------------------------
 // Queue
 
 function renderQueue() {
@@ -1088,6 +1167,13 @@ function bindControls() {
   $("motion-category").addEventListener("change", loadMotions);
   $("motion-select").addEventListener("change", (ev) => switchMotion(ev.target.value));
   $("motion-upload").addEventListener("change", uploadMotion);
+  $("summary-refresh").addEventListener("click", () => loadSummary());
+  for (const [id, label] of [["download-run-csv", "run.csv"], ["download-run-json", "run.json"]]) {
+    $(id).addEventListener("click", (ev) => {
+      ev.preventDefault();
+      downloadWithProgress(ev.currentTarget, label);
+    });
+  }
   $("download-rrd").addEventListener("click", (ev) => {
     ev.preventDefault();
     downloadWithProgress(ev.currentTarget, "recording.rrd");

@@ -16,7 +16,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from gmt_play import __version__
-from gmt_play.server.catalog import Catalog, UploadError
+from gmt_play.server.catalog import Catalog, UploadError, hide_paths
 from gmt_play.server.config import ServeConfig
 from gmt_play.server.jobs import JobBoard
 from gmt_play.server.manager import SessionLimitError, SessionManager
@@ -80,17 +80,18 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     jobs = JobBoard()
     app.state.catalog, app.state.manager, app.state.config, app.state.jobs = catalog, manager, config, jobs
 
+    # Every message the page shows goes through hide_paths: the server's file layout is not the user's business.
     @app.exception_handler(KeyError)
     async def _not_found(_: Request, err: KeyError):
-        return JSONResponse({"detail": str(err.args[0]) if err.args else "not found"}, status_code=404)
+        return JSONResponse({"detail": hide_paths(str(err.args[0]) if err.args else "not found")}, status_code=404)
 
     @app.exception_handler(UploadError)
     async def _bad_upload(_: Request, err: UploadError):
-        return JSONResponse({"detail": str(err)}, status_code=err.status)
+        return JSONResponse({"detail": hide_paths(str(err))}, status_code=err.status)
 
     @app.exception_handler(ValueError)
     async def _bad_request(_: Request, err: ValueError):
-        return JSONResponse({"detail": str(err)}, status_code=400)
+        return JSONResponse({"detail": hide_paths(str(err))}, status_code=400)
 
     # -- page ----------------------------------------------------------------------------------------
 
@@ -217,31 +218,39 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         completion, per-body errors, peak torques, as `gmt-play eval` reports a clip."""
         return await asyncio.to_thread(lambda: manager.get(sid).summary())
 
+    async def _export(sid: str, job: str | None, what: str, make) -> str | bytes:
+        """Run an export off the event loop, reporting it as job `job` (the page polls it)."""
+        s = manager.get(sid)
+        progress = jobs.start(job, sid, what)
+        progress(f"writing {what}", 0.1)
+        try:
+            out = await asyncio.to_thread(make, s)
+        except Exception as err:
+            jobs.finish(job, str(err))
+            raise
+        jobs.finish(job)
+        return out
+
     @app.get("/api/sessions/{sid}/run.csv")
-    async def run_csv(sid: str):
+    async def run_csv(sid: str, job: str | None = None):
         """Every step of the current run: motion, clip time, errors, torque ratios, gating, falls."""
-        text = await asyncio.to_thread(lambda: manager.get(sid).run_csv())
+        text = await _export(sid, job, "run.csv", lambda s: s.run_csv())
         return Response(text, media_type="text/csv",
                         headers={"content-disposition": f'attachment; filename="gmt-play-run-{sid[:6]}.csv"'})  # fmt: skip
 
     @app.get("/api/sessions/{sid}/run.json")
-    async def run_json(sid: str):
+    async def run_json(sid: str, job: str | None = None):
         """The summary and every step of the current run (columns + rows, as in run.csv)."""
-        text = await asyncio.to_thread(lambda: manager.get(sid).run_json())
+        text = await _export(sid, job, "run.json", lambda s: s.run_json())
         return Response(text, media_type="application/json",
                         headers={"content-disposition": f'attachment; filename="gmt-play-run-{sid[:6]}.json"'})  # fmt: skip
 
     @app.get("/api/sessions/{sid}/recording.rrd")
     async def recording(sid: str, job: str | None = None):
-        s = manager.get(sid)
-        progress = jobs.start(job, sid, "recording")
         try:
-            progress("writing the recording", 0.1)
-            data = await asyncio.to_thread(s.recording_bytes, config.data_dir / "recordings")
+            data = await _export(sid, job, "recording", lambda s: s.recording_bytes(config.data_dir / "recordings"))
         except ValueError as err:
-            jobs.finish(job, str(err))
             raise HTTPException(404, str(err)) from None
-        jobs.finish(job)
         return Response(data, media_type="application/octet-stream",
                         headers={"content-disposition": f'attachment; filename="gmt-play-{sid[:6]}.rrd"'})  # fmt: skip
 

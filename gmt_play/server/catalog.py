@@ -114,8 +114,13 @@ def user_message(err: Exception, stored: Path, filename: str) -> str:
     text = re.sub(r"give a policy config with --config \([^)]*\)",
                   "choose its config file (TOML/JSON, see docs/policy_config.md) in the config field and upload both",
                   text)  # fmt: skip
-    # Anything still shaped like an absolute path is the server's business, not the user's.
-    return re.sub(r"(?<![\w.])/(?:[\w.-]+/)+[\w.-]*", "<file>", text)
+    return hide_paths(text)
+
+
+def hide_paths(text: str) -> str:
+    """Anything shaped like an absolute path is the server's business, not the user's: a file's own
+    name is kept, its folders go."""
+    return re.sub(r"(?<![\w.])/(?:[\w.-]+/)+([\w.-]*)", lambda m: m.group(1) or "<folder>", text)
 
 
 def unrunnable_reason(kind: str) -> str | None:

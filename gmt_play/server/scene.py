@@ -11,6 +11,11 @@ from mjviser.conversions import merge_geoms
 
 from gmt_play.robot.robot import Robot
 
+# First view of a browser: the robot (1.3 m) fills about half the view's height. Relative to the
+# pelvis, which the view follows by default (mjviser keeps the tracked body at the origin).
+CAMERA_FOV_DEG = 50.0
+CAMERA_LOOK_AT = np.array([0.0, 0.0, -0.15])
+CAMERA_OFFSET = np.array([2.0, -2.0, 0.8])
 GHOST_COLOR = (90, 170, 255)
 GHOST_OPACITY = 0.35
 VISUAL_GROUP = 2
@@ -34,6 +39,13 @@ class SessionScene:
         )
         self.upload_status = self.server.gui.add_markdown("")
         self._pending: tuple | None = None
+        # A new browser's first view: the robot, close enough to see it move (viser's own default
+        # camera shows it at a tenth of the view's height).
+        cam = self.server.initial_camera
+        cam.fov = np.radians(CAMERA_FOV_DEG)
+        cam.up = (0.0, 0.0, 1.0)
+        cam.look_at = tuple(CAMERA_LOOK_AT)
+        cam.position = tuple(CAMERA_LOOK_AT + CAMERA_OFFSET)
 
     @property
     def port(self) -> int:
