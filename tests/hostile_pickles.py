@@ -24,3 +24,31 @@ class EvilOpen:
 
     def __reduce__(self):
         return (open, (str(self.marker), "w"))
+
+
+class RangeList:
+    """Pickles as `list(range(n))`: both globals are admitted, and the call alone allocates n items."""
+
+    def __init__(self, n: int = 50_000_000):
+        self.n = n
+
+    def __reduce__(self):
+        return (list, (range(self.n),))
+
+
+class ForgedArray:
+    """Pickles as numpy's own array recipe (`_reconstruct` + `__setstate__`) with a state that
+    declares `shape` but carries `data`: numpy trusts the shape (an object array listing fewer
+    elements than its shape crashes it)."""
+
+    def __init__(self, shape: tuple[int, ...], dtype, data):
+        self.shape, self.dtype, self.data = shape, dtype, data
+
+    def __reduce__(self):
+        import numpy as np
+
+        try:  # numpy >= 2
+            from numpy._core.multiarray import _reconstruct
+        except ImportError:  # pragma: no cover - numpy 1.x
+            from numpy.core.multiarray import _reconstruct
+        return (_reconstruct, (np.ndarray, (0,), b"b"), (1, self.shape, np.dtype(self.dtype), False, self.data))

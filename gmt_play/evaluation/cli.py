@@ -61,4 +61,17 @@ def _eval(args) -> int:
         f"E_mpkpe {agg.get('E_mpkpe', float('nan')):.1f} mm, E_mpjpe {agg.get('E_mpjpe', float('nan')):.4f} rad"
     )
     print(f"reports in {args.out}/report.(json|csv|html)")
-    return 0
+    return _report_errors(results)
+
+
+def _report_errors(results) -> int:
+    """1 when any clip could not be loaded or run (the report covers the others), else 0."""
+    import sys
+
+    broken = [r for r in results if r.error]
+    for r in broken:
+        label = f" [{r.label}]" if r.label else ""
+        print(f"gmt-play eval: {r.motion}{label}: {r.error}", file=sys.stderr)
+    if broken:
+        print(f"gmt-play eval: {len(broken)} of {len(results)} runs failed to load or run", file=sys.stderr)
+    return 1 if broken else 0

@@ -37,6 +37,7 @@ class ClipResult:
     label: str
     summary: dict
     series: dict = field(default_factory=dict)  # per-step arrays for plots (downsampled)
+    error: str = ""  # why the clip could not be loaded or run; "" when it ran (fell or not)
 
 
 _WORKER: dict = {}
@@ -57,15 +58,16 @@ def run_job(job: EvalJob) -> ClipResult:
     setup: EvalSetup = _WORKER["setup"]
     loaded = _WORKER["loaded"]
     robot = build_robot(loaded, setup.robot_xml)  # fresh model: randomisation edits it
+    stage = "load"
     try:
         reference, name = reference_for(loaded, robot, job.motion, setup.fps)
+        stage = "run"
         sim = Simulator(loaded, reference, robot, job.options)
         ep = sim.run()
     except Exception as err:  # a broken clip is a result, not a crash of the whole evaluation
         name = job.motion or "baked motion"
-        return ClipResult(
-            job.index, name, job.label, {"success": 0.0, "completion": 0.0, "reason": f"error: {err}", "steps": 0}
-        )
+        summary = {"success": 0.0, "completion": 0.0, "reason": f"error: {err}", "steps": 0}
+        return ClipResult(job.index, name, job.label, summary, error=f"could not {stage}: {err}")
     summary = episode_summary(ep, sim)
     series = {}
     if ep.records:

@@ -135,13 +135,25 @@ def _entries(paths: list[str], problems: list):
     return entries
 
 
-def _validate(args) -> int:
+def _check_one(path, fps) -> list:
+    """check_file, with anything it did not foresee turned into a problem line: one broken file
+    must not hide the report on the others."""
+    from gmt_play.motion.errors import MotionFormatError
     from gmt_play.motion.io import check_file
 
+    try:
+        return check_file(path, fps=fps)
+    except MotionFormatError as err:
+        return [err]
+    except Exception as err:  # noqa: BLE001 - reported per file, then the next file is checked
+        return [MotionFormatError(path, None, f"could not be read ({type(err).__name__}: {err})")]
+
+
+def _validate(args) -> int:
     problems: list = []
     entries = _entries(args.paths, problems)
     for e in entries:
-        found = check_file(e.path, fps=e.fps if e.fps is not None else args.fps)
+        found = _check_one(e.path, e.fps if e.fps is not None else args.fps)
         problems.extend(found)
         if not found:
             print(f"ok: {e.path}")

@@ -2,8 +2,9 @@
 
 Detection looks at the first bytes, not the extension (uploads get renamed):
   0x80                 pickle          -> GMT/GMR pickle (through the restricted unpickler)
-  'PK\\x03\\x04'        zip / npz       -> opened with np.load(allow_pickle=False); the keys decide:
-                                           native gmt-play npz, or mjlab/BeyondMimic npz
+  'PK\\x03\\x04'        zip / npz       -> opened with `safe_npz.SafeNpz` (every member's declared
+                                           size checked before it is read, never a pickle); the
+                                           keys decide: native gmt-play npz, or mjlab/BeyondMimic npz
   anything else, text  G1 CSV
 Every reader returns a validated `Motion` (see `validate.py`); every failure is a
 `MotionFormatError` naming the file and the field.
@@ -11,14 +12,11 @@ Every reader returns a validated `Motion` (see `validate.py`); every failure is 
 
 from __future__ import annotations
 
-import zipfile
-import zlib
 from pathlib import Path
-
-import numpy as np
 
 from gmt_play.motion.errors import MotionFormatError
 from gmt_play.motion.formats import g1_csv, gmt_pickle, mjlab_npz, native
+from gmt_play.motion.formats.safe_npz import ZIP_ERRORS, SafeNpz
 from gmt_play.motion.motion import Motion
 from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size, motion_problems, validate_motion
 
@@ -41,8 +39,6 @@ MOTION_EXTENSIONS = (".pkl", ".pickle", ".npz", ".csv")
 
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a normal zip, an empty zip
 _NPY_MAGIC = b"\x93NUMPY"
-# What a damaged zip/npz can raise on open or on reading a member (CRC, inflate, short reads).
-_NPZ_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, TypeError, IndexError)
 
 
 def _head(path: Path, limits: Limits) -> bytes:
@@ -55,11 +51,9 @@ def _head(path: Path, limits: Limits) -> bytes:
         return f.read(4096)
 
 
-def _open_npz(path: Path):
-    try:
-        return np.load(path, allow_pickle=False)
-    except _NPZ_ERRORS as err:
-        raise MotionFormatError(path, None, f"truncated or corrupt npz/zip ({type(err).__name__}: {err})") from None
+def _open_npz(path: Path, limits: Limits) -> SafeNpz:
+    """The npz's directory only: members are read (and checked against `limits`) on access."""
+    return SafeNpz(path, limits)
 
 
 def _npz_format(path: Path, keys) -> str:
@@ -95,12 +89,12 @@ def detect_format(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> str:
     kind = _sniff(path, _head(path, limits))
     if kind != "zip":
         return kind
-    with _open_npz(path) as npz:
+    with _open_npz(path, limits) as npz:
         return _npz_format(path, npz.files)
 
 
 def _read_npz(path: Path, fps: float | None, name: str | None, validate: bool, limits: Limits) -> Motion:
-    with _open_npz(path) as npz:
+    with _open_npz(path, limits) as npz:
         fmt = _npz_format(path, npz.files)
         try:
             if fmt == NATIVE_NPZ:
@@ -111,7 +105,7 @@ def _read_npz(path: Path, fps: float | None, name: str | None, validate: bool, l
             return mjlab_npz.read_mjlab_npz(path, npz, fps=fps, name=name, validate=validate, limits=limits)
         except MotionFormatError:
             raise
-        except _NPZ_ERRORS as err:
+        except ZIP_ERRORS as err:
             raise MotionFormatError(
                 path, None, f"truncated or corrupt npz member ({type(err).__name__}: {err})"
             ) from None

@@ -21,20 +21,64 @@ from gmt_play.motion.errors import MotionFormatError
 from gmt_play.motion.motion import JOINT_SETS, Motion
 
 _ENV_MAX_BYTES = "GMT_PLAY_MAX_MOTION_BYTES"
+_ENV_MAX_FRAMES = "GMT_PLAY_MAX_MOTION_FRAMES"
+_ENV_MAX_ARRAY_BYTES = "GMT_PLAY_MAX_MOTION_ARRAY_BYTES"
+_ENV_MAX_PICKLE_ITEMS = "GMT_PLAY_MAX_PICKLE_ITEMS"
+
+# 1 GiB: the largest real clip we know is a few MB; a bigger "motion" is a mistake or an attack.
+DEFAULT_MAX_FILE_BYTES = 1 << 30
+# 1 M frames = 5.5 h at 50 fps, 2.3 h of 120 fps mocap: longer than any real clip, yet small
+# enough that a clip's arrays stay near 1 GB (1 M frames x (3 + 4 + 29 joints + 38 bodies x 3)
+# float64 = 1.2 GB). One default for disk files and uploads: a 10 M default would let a tiny
+# compressed file ask for ten times that before anything else is checked.
+DEFAULT_MAX_FRAMES = 1_000_000
+# Decompressed / allocated bytes a reader may build per byte of input file: a real motion npz
+# compresses 1-3x and text formats shrink when parsed, so 8x never refuses real data, while a
+# compression or allocation bomb (1000x and more) is refused before it is inflated.
+ARRAY_BYTES_PER_FILE_BYTE = 8
+# Whatever the file limit, no single file may make a reader allocate more than this: a 1 M-frame
+# mjlab clip (joint_pos + body_pos_w + body_quat_w, 30 bodies) needs 1.9 GB.
+MAX_ARRAY_BYTES_CAP = 2 << 30
+# A pickle's objects (one per opcode, plus the elements of every container built by a call)
+# cost at least this much memory each; the item budget follows from the byte budget.
+PICKLE_ITEM_BYTES = 64
+# Real motion pickles hold numpy arrays and use a few thousand items at most; 2 M items (lists
+# of ~55 k frames of Python floats) is generous and unpickles in well under a second.
+MAX_PICKLE_ITEMS_CAP = 2_000_000
+# The smallest a frame can be in any file we read (a G1 CSV row of 30 one-digit values, or a
+# compressed npz of real data): turns an upload's byte limit into a frame limit.
+MIN_FILE_BYTES_PER_FRAME = 60
+
+
+def _env_int(name: str, default: int) -> int:
+    raw = os.environ.get(name, "")
+    return int(raw) if raw.strip().isdigit() else default
 
 
 def _default_max_bytes() -> int:
-    # 1 GiB: the largest real clip we know is a few MB; a bigger "motion" is a mistake or an attack.
-    raw = os.environ.get(_ENV_MAX_BYTES, "")
-    return int(raw) if raw.strip().isdigit() else 1 << 30
+    return _env_int(_ENV_MAX_BYTES, DEFAULT_MAX_FILE_BYTES)
 
 
 @dataclass(frozen=True)
 class Limits:
-    """What counts as absurd. `max_file_bytes` defaults to 1 GiB ($GMT_PLAY_MAX_MOTION_BYTES)."""
+    """What counts as absurd. A size field left at -1 is read from the environment (or the default)
+    when it is used, through the method of the same name:
 
-    max_frames: int = 10_000_000
-    max_file_bytes: int = -1  # -1: read the environment / default at use time
+      max_file_bytes   `file_bytes()`    1 GiB              $GMT_PLAY_MAX_MOTION_BYTES
+      max_frames       `frames()`        1,000,000          $GMT_PLAY_MAX_MOTION_FRAMES
+      max_array_bytes  `array_bytes()`   8 x file_bytes(), at most 2 GiB
+                                                            $GMT_PLAY_MAX_MOTION_ARRAY_BYTES
+      max_pickle_items `pickle_items()`  array_bytes() / 64, at most 2 M
+                                                            $GMT_PLAY_MAX_PICKLE_ITEMS
+
+    Readers check declared sizes (npy headers, BVH `Frames:`, CSV row counts, pickled array
+    shapes) against these *before* allocating. Servers: use `limits_for_upload`.
+    """
+
+    max_frames: int = -1
+    max_file_bytes: int = -1
+    max_array_bytes: int = -1
+    max_pickle_items: int = -1
     max_fps: float = 2000.0  # optical mocap tops out near 1 kHz
     quat_norm_range: tuple[float, float] = (0.5, 1.5)
     min_frames: int = 1
@@ -42,8 +86,68 @@ class Limits:
     def file_bytes(self) -> int:
         return self.max_file_bytes if self.max_file_bytes >= 0 else _default_max_bytes()
 
+    def frames(self) -> int:
+        return self.max_frames if self.max_frames >= 0 else _env_int(_ENV_MAX_FRAMES, DEFAULT_MAX_FRAMES)
+
+    def array_bytes(self) -> int:
+        if self.max_array_bytes >= 0:
+            return self.max_array_bytes
+        derived = min(self.file_bytes() * ARRAY_BYTES_PER_FILE_BYTE, MAX_ARRAY_BYTES_CAP)
+        return _env_int(_ENV_MAX_ARRAY_BYTES, derived)
+
+    def pickle_items(self) -> int:
+        if self.max_pickle_items >= 0:
+            return self.max_pickle_items
+        derived = min(self.array_bytes() // PICKLE_ITEM_BYTES, MAX_PICKLE_ITEMS_CAP)
+        return _env_int(_ENV_MAX_PICKLE_ITEMS, derived)
+
 
 DEFAULT_LIMITS = Limits()
+
+
+def limits_for_upload(upload_limit_bytes: int) -> Limits:
+    """Limits for files of at most `upload_limit_bytes` (a server's upload limit), never looser
+    than the process-wide defaults. A 50 MiB upload limit gives 50 MiB files, a 400 MiB array
+    budget, 873,813 frames (4.9 h at 50 fps) and 2 M pickle items."""
+    if upload_limit_bytes <= 0:
+        raise ValueError(f"upload limit must be > 0 bytes, got {upload_limit_bytes}")
+    file_bytes = min(int(upload_limit_bytes), DEFAULT_LIMITS.file_bytes())
+    array_bytes = min(file_bytes * ARRAY_BYTES_PER_FILE_BYTE, DEFAULT_LIMITS.array_bytes())
+    return Limits(
+        max_frames=min(max(file_bytes // MIN_FILE_BYTES_PER_FRAME, 1), DEFAULT_LIMITS.frames()),
+        max_file_bytes=file_bytes,
+        max_array_bytes=array_bytes,
+        max_pickle_items=min(array_bytes // PICKLE_ITEM_BYTES, DEFAULT_LIMITS.pickle_items()),
+    )
+
+
+def check_frames(
+    path: str | Path, field: str | None, frames: int, limits: Limits = DEFAULT_LIMITS, count: str | None = None
+) -> None:
+    """MotionFormatError when a file declares (or holds) more frames than `limits.frames()`.
+    `count` says how many in words when the exact number is not known ("more than 1000000")."""
+    if frames > limits.frames():
+        raise MotionFormatError(
+            path,
+            field,
+            f"{count or frames} frames is absurd (limit {limits.frames()}; set ${_ENV_MAX_FRAMES} or pass "
+            "Limits(max_frames=...) to raise it)",
+        )
+
+
+def check_array_bytes(
+    path: str | Path, field: str | None, nbytes: int, what: str, limits: Limits = DEFAULT_LIMITS
+) -> None:
+    """MotionFormatError when reading `what` (e.g. "shape (10, 3) float64") would allocate more
+    than `limits.array_bytes()`; called with the *declared* size, before anything is allocated."""
+    if nbytes > limits.array_bytes():
+        raise MotionFormatError(
+            path,
+            field,
+            f"{what} needs {nbytes} bytes, over the {limits.array_bytes()}-byte array budget "
+            f"(set ${_ENV_MAX_ARRAY_BYTES} or pass Limits(max_array_bytes=...) to raise it)",
+        )
+
 
 # Problems are reported under the name the *file* uses for a field (meta["format"] says which
 # file it came from), so a user can find it: GMT's `dof_pos`, not our `joint_pos`.
@@ -144,8 +248,8 @@ def motion_problems(
                 )
         if t < limits.min_frames:
             out.append(MotionFormatError(path, "root_pos", f"no frames (expected at least {limits.min_frames})"))
-        elif t > limits.max_frames:
-            out.append(MotionFormatError(path, "root_pos", f"{t} frames is absurd (limit {limits.max_frames})"))
+        elif t > limits.frames():
+            out.append(MotionFormatError(path, "root_pos", f"{t} frames is absurd (limit {limits.frames()})"))
 
     for field, arr in good.items():
         if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
@@ -221,6 +325,49 @@ def to_float_array(path: str | Path, field: str, value, ndim: int | None = None,
     if ndim is not None and arr.ndim != ndim:
         raise MotionFormatError(path, field, f"expected shape {label or f'of rank {ndim}'}, got {arr.shape}")
     return arr
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class TextTable:
+    """What `scan_text_table` found: data rows, the first row's column count, the header's line."""
+
+    rows: int
+    columns: int
+    header_line: int = 0  # 1-based line number of a header row; 0: none
+
+
+def scan_text_table(
+    path: str | Path, limits: Limits = DEFAULT_LIMITS, *, header_allowed: bool = False, errors: str = "strict"
+) -> TextTable:
+    """Count the rows of a comma-separated text file (one frame per row) line by line, without
+    holding it, and refuse it when the rows exceed `limits.frames()` or the float64 table would
+    exceed `limits.array_bytes()`. Blank lines and '#' comments are not rows (as for np.loadtxt).
+    UnicodeDecodeError (with errors="strict") means the file is not text."""
+    rows = columns = header_line = 0
+    max_rows = limits.frames()
+    with open(path, encoding="utf-8", errors=errors) as f:
+        for lineno, line in enumerate(f, 1):
+            text = (line.split("#", 1)[0] if "#" in line else line).strip()
+            if not text:
+                continue
+            if not rows:
+                if header_allowed and not header_line and not all(map(_is_number, text.split(","))):
+                    header_line = lineno
+                    continue
+                columns = text.count(",") + 1
+            rows += 1
+            if rows > max_rows:  # stop reading: the rest cannot make it acceptable
+                check_frames(path, "rows", rows, limits, count=f"more than {max_rows}")
+    check_array_bytes(path, "rows", rows * columns * 8, f"{rows} rows x {columns} columns of float64", limits)
+    return TextTable(rows, columns, header_line)
 
 
 def to_fps(path: str | Path, field: str, value) -> float:

@@ -33,7 +33,9 @@ Positions stay in file units and the file's axes (y up for almost every BVH); `r
 converts to metres and the robot frame.
 
 Every problem raises `MotionFormatError` naming the file, the line (and keyword) and what was
-expected. "End Site" blocks are kept as offsets (`BvhData.end_sites`) but are not joints.
+expected. `Frames:` is checked against `Limits` (frames, and the bytes the values and the joint
+poses would take) before any frame is read. "End Site" blocks are kept as offsets
+(`BvhData.end_sites`) but are not joints.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ import numpy as np
 
 from gmt_play import quat
 from gmt_play.motion.errors import MotionFormatError
-from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size
+from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_array_bytes, check_file_size, check_frames
 
 # channel name (lower case) -> (spelling we store, kind, axis)
 _CHANNELS: dict[str, tuple[str, str, int]] = {
@@ -232,12 +234,43 @@ def _header_value(path: str, lines: list[str], i: int, key: str) -> tuple[str, i
     return line[len(key) :].lstrip(":").strip(), i + 1
 
 
-def _parse_motion(path: str, lines: list[str], start: int, num_channels: int) -> tuple[float, np.ndarray]:
+def _locate_bad_frame(path: str, rows: list[tuple[int, str]], num_channels: int) -> MotionFormatError:
+    """The frame values did not parse as a (frames, channels) table: say which line is wrong."""
+    split = [(n, line.split()) for n, line in rows]
+    for k, (n, words) in enumerate(split):
+        if len(words) != num_channels:
+            return MotionFormatError(
+                path,
+                f"frame {k} (line {n})",
+                f"expected {num_channels} values (one per channel in HIERARCHY), found {len(words)}",
+            )
+    for k, (n, words) in enumerate(split):
+        for w in words:
+            try:
+                float(w)
+            except ValueError:
+                return MotionFormatError(path, f"frame {k} (line {n})", f"expected numbers, found '{w}'")
+    return MotionFormatError(path, "MOTION", "frame values are not a table of numbers")
+
+
+def _parse_motion(
+    path: str, lines: list[str], start: int, num_channels: int, num_joints: int, limits: Limits = DEFAULT_LIMITS
+) -> tuple[float, np.ndarray]:
     """Frames, Frame Time and the (T, C) values; `start` is the index of the line after MOTION."""
     text, i = _header_value(path, lines, start, "Frames")
     if not text.isdigit():
         raise MotionFormatError(path, f"Frames (line {i})", f"expected a whole number of frames, found '{text}'")
-    frames = int(text)
+    frames, frames_line = int(text), i
+    # `Frames:` is a claim: check what it would allocate (the values, then every joint's position
+    # and orientation from forward kinematics) before reading a frame.
+    check_frames(path, f"Frames (line {frames_line})", frames, limits)
+    check_array_bytes(
+        path,
+        f"Frames (line {frames_line})",
+        frames * (num_channels + 7 * num_joints) * 8,
+        f"{frames} frames x {num_channels} channels (and {num_joints} joint poses)",
+        limits,
+    )
     text, i = _header_value(path, lines, i, "Frame Time")
     try:
         frame_time = float(text)
@@ -246,31 +279,20 @@ def _parse_motion(path: str, lines: list[str], start: int, num_channels: int) ->
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise MotionFormatError(path, f"Frame Time (line {i})", f"expected seconds per frame > 0, found '{text}'")
     if frames < 1:
-        raise MotionFormatError(path, f"Frames (line {i - 1})", "the file has no frames (expected Frames >= 1)")
+        raise MotionFormatError(path, f"Frames (line {frames_line})", "the file has no frames (expected Frames >= 1)")
 
-    rows = [(n, line.split()) for n, line in enumerate(lines[i:], i + 1) if line.strip()]
+    rows = [(n, line) for n, line in enumerate(lines[i:], i + 1) if line.strip()]
     if len(rows) != frames:
         hint = "truncated file?" if len(rows) < frames else "extra lines after the last frame?"
         raise MotionFormatError(
             path, "Frames", f"header says {frames} frames but {len(rows)} frame lines follow ({hint})"
         )
-    for k, (n, words) in enumerate(rows):
-        if len(words) != num_channels:
-            raise MotionFormatError(
-                path,
-                f"frame {k} (line {n})",
-                f"expected {num_channels} values (one per channel in HIERARCHY), found {len(words)}",
-            )
-    try:
-        values = np.array([w for _, words in rows for w in words], dtype=np.float64).reshape(frames, num_channels)
+    try:  # numpy's parser: no Python float per value
+        values = np.loadtxt([line for _, line in rows], dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
-        for k, (n, words) in enumerate(rows):  # only on failure: find which value is not a number
-            for w in words:
-                try:
-                    float(w)
-                except ValueError:
-                    raise MotionFormatError(path, f"frame {k} (line {n})", f"expected numbers, found '{w}'") from None
-        raise
+        values = None
+    if values is None or values.shape != (frames, num_channels):
+        raise _locate_bad_frame(path, rows, num_channels)
     bad = ~np.isfinite(values)
     if bad.any():
         k = int(np.nonzero(bad.any(axis=1))[0][0])
@@ -278,7 +300,7 @@ def _parse_motion(path: str, lines: list[str], start: int, num_channels: int) ->
     return frame_time, values
 
 
-def parse_bvh_text(text: str, path: str | Path = "<bvh>") -> BvhData:
+def parse_bvh_text(text: str, path: str | Path = "<bvh>", limits: Limits = DEFAULT_LIMITS) -> BvhData:
     path = str(path)
     lines = text.splitlines()
     motion_at = next((i for i, line in enumerate(lines) if line.strip() == "MOTION"), None)
@@ -289,7 +311,7 @@ def parse_bvh_text(text: str, path: str | Path = "<bvh>") -> BvhData:
     num_channels = sum(len(c) for c in channels)
     if num_channels == 0:
         raise MotionFormatError(path, "CHANNELS", "no joint has channels, so there is no motion")
-    frame_time, values = _parse_motion(path, lines, motion_at + 1, num_channels)
+    frame_time, values = _parse_motion(path, lines, motion_at + 1, num_channels, len(names), limits)
     return BvhData(path, names, parents, np.array(offsets), channels, frame_time, values, end_sites)
 
 
@@ -298,7 +320,7 @@ def parse_bvh(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> BvhData:
     raw = Path(path).read_bytes()
     if b"\0" in raw[:4096]:
         raise MotionFormatError(path, None, "binary data; expected a BVH text file starting with HIERARCHY")
-    return parse_bvh_text(raw.decode("utf-8", errors="replace"), path)
+    return parse_bvh_text(raw.decode("utf-8", errors="replace"), path, limits)
 
 
 def _axis_quats(axis: int, degrees: np.ndarray) -> np.ndarray:

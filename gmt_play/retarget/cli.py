@@ -25,9 +25,24 @@ def register(sub) -> None:
     p.set_defaults(func=_retarget)
 
 
+def _existing_folder(option: str, path: str) -> None:
+    """Outputs go only where the user pointed, into a folder that exists: a typo in a path must
+    not create a directory tree somewhere unexpected. Checked before the (slow) retarget."""
+    from pathlib import Path
+
+    folder = Path(path).parent
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "does not exist"
+        raise ValueError(f"{option} {path}: the folder {folder} {what} (create it first)")
+
+
 def _retarget(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
+
+    _existing_folder("--out", args.out)
+    if args.report:
+        _existing_folder("--report", args.report)
 
     from gmt_play.motion.io import save_motion
     from gmt_play.retarget.retarget import retarget
@@ -56,7 +71,6 @@ def _retarget(args: argparse.Namespace) -> int:
     )
     if args.report:
         path = Path(args.report)
-        path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(q, indent=2, default=str) + "\n")
         print(f"  report: {path}")
     return 0

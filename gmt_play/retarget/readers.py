@@ -11,15 +11,16 @@ The yaw (radians, about +z) and the xy shift that were applied are in `meta["fac
 and `meta["xy_shift_applied"]`. See docs/human_formats.md.
 
 Safety: MDM's results.npy is a pickle. It is never given to `np.load(allow_pickle=True)`: the
-.npy header is read with `numpy.lib.format` (a literal, not code), and the payload is unpickled
-by `gmt_play.motion.formats.safe_pickle`, which admits dicts, lists, numbers, strings and numpy
-arrays and refuses any other global before it is called. Every other array is loaded with
-`allow_pickle=False`.
+.npy header is parsed as a literal (not code; format 1.0, 2.0 or 3.0), and the payload is
+unpickled by `gmt_play.motion.formats.safe_pickle`, which admits dicts, lists, numbers, strings
+and numpy arrays, refuses any other global before it is called, and bounds what it builds. Every
+other array is loaded with `allow_pickle=False`, after its header's shape has been checked against
+`Limits` (frames, array bytes, and that the file holds exactly what the header declares); .npz
+members go through `safe_npz.SafeNpz`; BVH and CSV rows are counted before they are parsed.
 """
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -27,12 +28,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.lib.format as npy_format
 
 from gmt_play import quat
 from gmt_play.motion.errors import MotionFormatError
+from gmt_play.motion.formats.safe_npz import (
+    HEAD_BYTES,
+    NPY_MAGIC,
+    NpyHeader,
+    SafeNpz,
+    check_npy_header,
+    read_npy_header,
+)
 from gmt_play.motion.formats.safe_pickle import safe_loads
-from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size
+from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size, check_frames, scan_text_table
 from gmt_play.retarget import bvh as bvh_mod
 from gmt_play.retarget.human import CANONICAL, HumanMotion, y_up_to_z_up
 from gmt_play.retarget.skeletons import SKELETONS, SMPL22, Skeleton, identify_skeleton
@@ -49,7 +57,6 @@ _Q_Y_UP_TO_Z_UP = np.array([0.5, 0.5, 0.5, 0.5])
 _LEG_LENGTH_M = 0.85
 _REST_EXTENT_M = 1.5
 
-_NPY_MAGIC = b"\x93NUMPY"
 _ZIP_MAGIC = b"PK\x03\x04"
 
 
@@ -97,8 +104,10 @@ def _finish(
     orientations: np.ndarray | None = None,
     name: str | None = None,
     description: str = "",
+    limits: Limits = DEFAULT_LIMITS,
 ) -> HumanMotion:
     """Checks every reader shares, then the start normalisation. `positions` are z-up metres."""
+    check_frames(path, "positions", len(positions), limits)
     bad = ~np.isfinite(positions)
     if bad.any():
         frame = int(np.nonzero(bad.reshape(len(positions), -1).any(axis=1))[0][0])
@@ -126,40 +135,15 @@ def _finish(
 # --- .npy headers and the restricted pickle ----------------------------------------------------
 
 
-@dataclass(frozen=True)
-class NpyHeader:
-    shape: tuple[int, ...]
-    dtype: np.dtype
-    fortran_order: bool
-    data_offset: int  # where the array's bytes (or the pickle) start
-
-
-def read_npy_header(path: str | Path, data: bytes | None = None) -> NpyHeader:
-    """The .npy header, parsed by numpy as a literal (no code runs); MotionFormatError if not a .npy."""
-    raw = data if data is not None else Path(path).read_bytes()[: 65536 + 16]
-    if not raw.startswith(_NPY_MAGIC):
-        raise MotionFormatError(path, None, "not a .npy file (expected the \\x93NUMPY magic bytes)")
-    fh = io.BytesIO(raw)
-    try:
-        version = npy_format.read_magic(fh)
-        if version == (1, 0):
-            shape, fortran, dtype = npy_format.read_array_header_1_0(fh)
-        elif version == (2, 0):
-            shape, fortran, dtype = npy_format.read_array_header_2_0(fh)
-        else:  # 3.0 differs only in the header's text encoding; numpy has no public reader for it
-            shape, fortran, dtype = npy_format._read_array_header(fh, version)
-    except Exception as err:  # noqa: BLE001 - a corrupt header can raise anything; all mean "bad header"
-        raise MotionFormatError(path, "npy header", f"unreadable ({type(err).__name__}: {err})") from None
-    return NpyHeader(tuple(int(n) for n in shape), np.dtype(dtype), bool(fortran), fh.tell())
-
-
 def _load_numeric_npy(path: str | Path, field: str, limits: Limits) -> np.ndarray:
-    check_file_size(path, limits)
+    """A numeric .npy whose header (shape: frames first) is checked against `limits` before loading."""
+    size = check_file_size(path, limits)
     header = read_npy_header(path)
     if header.dtype.hasobject:
         raise MotionFormatError(
             path, field, "object array (a pickle); expected plain numbers (MDM's results.npy is read by read_mdm)"
         )
+    check_npy_header(path, field, header, limits, time_axis=True, stored_bytes=size)
     try:
         return np.load(path, allow_pickle=False)
     except Exception as err:  # noqa: BLE001 - truncated / corrupt data
@@ -214,6 +198,7 @@ def read_mdm(path: str | Path, sample: int = 0, repetition: int = 0, limits: Lim
             f"expected shape (N, 22, 3, T) joint positions (MDM's xyz output), got {motion.shape}",
         )
     n_total, T = motion.shape[0], motion.shape[3]
+    check_frames(path, "motion", T, limits)
     num_reps = _mdm_int(path, d, "num_repetitions", 1)
     num_samples = _mdm_int(path, d, "num_samples", max(n_total // num_reps, 1))
     if num_samples * num_reps != n_total:
@@ -252,7 +237,7 @@ def read_mdm(path: str | Path, sample: int = 0, repetition: int = 0, limits: Lim
     }  # fmt: skip
     return _finish(
         path, positions, list(SMPL22.joint_names), list(SMPL22.parents), SMPL22.canonical_indices(), MDM_FPS,
-        meta, name=f"{Path(path).stem}_s{sample}_r{repetition}", description=str(text),
+        meta, name=f"{Path(path).stem}_s{sample}_r{repetition}", description=str(text), limits=limits,
     )  # fmt: skip
 
 
@@ -272,7 +257,7 @@ def read_humanml3d(path: str | Path, fps: float = MDM_FPS, limits: Limits = DEFA
     meta = {"format": "humanml3d", "up": "y", "unit_m": 1.0, "unit_source": "format (metres)", "skeleton": SMPL22.name}
     return _finish(
         path, y_up_to_z_up(arr), list(SMPL22.joint_names), list(SMPL22.parents), SMPL22.canonical_indices(),
-        float(fps), meta,
+        float(fps), meta, limits=limits,
     )  # fmt: skip
 
 
@@ -370,7 +355,9 @@ def read_bvh(
         "format": "bvh", "up": up, "unit_m": scale, "unit_source": unit_source, "skeleton": skeleton,
         "frame_time": data.frame_time, "channels": int(data.values.shape[1]),
     }  # fmt: skip
-    return _finish(path, positions, data.joint_names, data.parents, roles, data.fps, meta, orientations=orientations)
+    return _finish(
+        path, positions, data.joint_names, data.parents, roles, data.fps, meta, orientations=orientations, limits=limits
+    )
 
 
 # --- generic joint arrays with a mapping file ------------------------------------------------------
@@ -484,54 +471,58 @@ def load_mapping(mapping: str | Path | Mapping[str, Any]) -> JointMapping:
     return JointMapping(float(fps), raw["up"], unit_m, tuple(names), tuple(parents), canonical, where)
 
 
-def _read_csv_rows(path: str | Path, text: str) -> np.ndarray:
-    rows: list[list[float]] = []
-    header_seen = False
-    for n, line in enumerate(text.splitlines(), 1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        try:
-            rows.append([float(c) for c in line.split(",")])
-        except ValueError:
-            if not rows and not header_seen:  # one header line of joint / axis names is allowed
-                header_seen = True
+def _bad_csv_line(path: str | Path, header_line: int) -> MotionFormatError:
+    """np.loadtxt failed: stream the file again to name the first bad line."""
+    width = None
+    with open(path, encoding="utf-8", errors="replace") as f:
+        for n, line in enumerate(f, 1):
+            if n <= header_line or not line.strip() or line.lstrip().startswith("#"):
                 continue
-            raise MotionFormatError(
-                path, f"line {n}", f"expected comma-separated numbers, found {line[:60]!r}"
-            ) from None
-        if len(rows[-1]) != len(rows[0]):
-            raise MotionFormatError(
-                path, f"line {n}", f"expected {len(rows[0])} values like the first row, found {len(rows[-1])}"
-            )
-    if not rows:
+            try:
+                values = [float(c) for c in line.split(",")]
+            except ValueError:
+                return MotionFormatError(
+                    path, f"line {n}", f"expected comma-separated numbers, found {line.strip()[:60]!r}"
+                )
+            width = len(values) if width is None else width
+            if len(values) != width:
+                return MotionFormatError(
+                    path, f"line {n}", f"expected {width} values like the first row, found {len(values)}"
+                )
+    return MotionFormatError(path, None, "not a table of comma-separated numbers")
+
+
+def _read_csv_rows(path: str | Path, limits: Limits) -> np.ndarray:
+    """A CSV table of numbers (one header line of names allowed), its rows counted and checked
+    against `limits` before numpy parses it."""
+    table = scan_text_table(path, limits, header_allowed=True, errors="replace")
+    if not table.rows:
         raise MotionFormatError(path, None, "no rows of numbers")
-    return np.array(rows)
+    try:
+        return np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2, skiprows=table.header_line, encoding="utf-8")
+    except (ValueError, UnicodeDecodeError):
+        raise _bad_csv_line(path, table.header_line) from None
 
 
 def _read_joint_data(path: str | Path, num_joints: int, limits: Limits) -> tuple[np.ndarray, str]:
     """(T, J, 3) raw values and the field they came from."""
     check_file_size(path, limits)
     with open(path, "rb") as fh:
-        head = fh.read(8)
-    if head.startswith(_NPY_MAGIC):
+        head = fh.read(4096)
+    if head.startswith(NPY_MAGIC):
         field, arr = "array", _load_numeric_npy(path, "array", limits)
     elif head.startswith(_ZIP_MAGIC):
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                field = next((k for k in ("positions", "joints") if k in npz.files), None)
-                if field is None:
-                    raise MotionFormatError(
-                        path, "positions", f"missing: expected array 'positions' or 'joints', found {npz.files}"
-                    )
-                arr = npz[field]
-        except MotionFormatError:
-            raise
-        except Exception as err:  # noqa: BLE001 - corrupt zip, object arrays, ...
-            raise MotionFormatError(path, None, f"unreadable npz ({type(err).__name__}: {err})") from None
+        with SafeNpz(path, limits) as npz:  # each member's header is checked before it is read
+            field = next((k for k in ("positions", "joints") if k in npz.files), None)
+            if field is None:
+                raise MotionFormatError(
+                    path, "positions", f"missing: expected array 'positions' or 'joints', found {npz.files}"
+                )
+            arr = npz[field]
     else:
-        if b"\0" in Path(path).read_bytes()[:4096]:
+        if b"\0" in head:
             raise MotionFormatError(path, None, "binary data; expected .npy, .npz or CSV text")
-        flat = _read_csv_rows(path, Path(path).read_text(encoding="utf-8", errors="replace"))
+        flat = _read_csv_rows(path, limits)
         if flat.shape[1] != num_joints * 3:
             raise MotionFormatError(
                 path,
@@ -565,7 +556,7 @@ def read_joint_array(
         "mapping": m.source,
         "field": field,
     }
-    return _finish(path, positions, list(m.joint_names), list(m.parents), m.canonical, m.fps, meta)
+    return _finish(path, positions, list(m.joint_names), list(m.parents), m.canonical, m.fps, meta, limits=limits)
 
 
 # --- choosing the reader ------------------------------------------------------------------------
@@ -582,8 +573,8 @@ def detect_human_format(path: str | Path, has_mapping: bool = False) -> str:
     """'mdm', 'humanml3d', 'bvh' or 'joint-array', from the first bytes, then the extension."""
     path = Path(path)
     with open(path, "rb") as fh:
-        head = fh.read(65536 + 16)
-    if head.startswith(_NPY_MAGIC):
+        head = fh.read(HEAD_BYTES)
+    if head.startswith(NPY_MAGIC):
         if read_npy_header(path, head).dtype.hasobject:
             return "mdm"
         return "joint-array" if has_mapping else "humanml3d"

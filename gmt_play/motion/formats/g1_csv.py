@@ -20,7 +20,14 @@ import numpy as np
 from gmt_play import quat
 from gmt_play.motion.errors import MotionFormatError
 from gmt_play.motion.motion import Motion
-from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size, to_fps, validate_motion
+from gmt_play.motion.validate import (
+    DEFAULT_LIMITS,
+    Limits,
+    check_file_size,
+    scan_text_table,
+    to_fps,
+    validate_motion,
+)
 
 ROOT_COLUMNS = 7  # x, y, z, qx, qy, qz, qw
 COLUMNS = {ROOT_COLUMNS + 29: "g1_29dof", ROOT_COLUMNS + 23: "g1_23dof"}
@@ -47,44 +54,51 @@ def sidecar_fps(path: str | Path) -> tuple[float, Path] | None:
     return None
 
 
-def _locate_bad_row(path: Path, text: str) -> MotionFormatError:
-    """np.loadtxt failed: find the first bad row to say exactly what is wrong with it."""
+def _locate_bad_row(path: Path) -> MotionFormatError:
+    """np.loadtxt failed: find the first bad row to say exactly what is wrong with it (streamed)."""
     width = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        cells = line.split(",")
-        if width is None:
-            width = len(cells)
-        if len(cells) != width:
-            return MotionFormatError(
-                path, f"row {lineno}", f"has {len(cells)} columns, earlier rows have {width} (ragged or truncated row)"
-            )
-        for col, cell in enumerate(cells):
-            try:
-                float(cell)
-            except ValueError:
-                hint = " (a G1 CSV has no header row)" if lineno == 1 else ""
+    with open(path, encoding="utf-8") as f:
+        for lineno, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            cells = line.split(",")
+            if width is None:
+                width = len(cells)
+            if len(cells) != width:
                 return MotionFormatError(
-                    path, f"row {lineno}", f"column {col}: {cell.strip()[:40]!r} is not a number{hint}"
+                    path,
+                    f"row {lineno}",
+                    f"has {len(cells)} columns, earlier rows have {width} (ragged or truncated row)",
                 )
+            for col, cell in enumerate(cells):
+                try:
+                    float(cell)
+                except ValueError:
+                    hint = " (a G1 CSV has no header row)" if lineno == 1 else ""
+                    return MotionFormatError(
+                        path, f"row {lineno}", f"column {col}: {cell.strip()[:40]!r} is not a number{hint}"
+                    )
     return MotionFormatError(path, None, "not a readable G1 CSV (comma-separated numbers, one frame per row)")
 
 
 def read_csv_array(path: str | Path, limits: Limits = DEFAULT_LIMITS) -> np.ndarray:
-    """The (T, 30|36) table; MotionFormatError for empty, ragged or non-numeric content."""
+    """The (T, 30|36) table; MotionFormatError for empty, ragged or non-numeric content.
+
+    The rows are counted first, line by line, and checked against `limits` (frames, array bytes);
+    only then is the file parsed, streamed by np.loadtxt rather than held as text.
+    """
     path = Path(path)
     check_file_size(path, limits)
     try:
-        text = path.read_text(encoding="utf-8")
+        table_shape = scan_text_table(path, limits)
     except UnicodeDecodeError:
         raise MotionFormatError(path, None, "not a text file, so not a G1 CSV (and no other known format)") from None
-    if not text.strip():
+    if not table_shape.rows:
         raise MotionFormatError(path, None, "empty file (no rows)")
     try:
-        table = np.loadtxt(text.splitlines(), delimiter=",", dtype=np.float64, ndmin=2)
+        table = np.loadtxt(path, delimiter=",", dtype=np.float64, ndmin=2, encoding="utf-8")
     except ValueError:
-        raise _locate_bad_row(path, text) from None
+        raise _locate_bad_row(path) from None
     if table.shape[1] not in COLUMNS:
         raise MotionFormatError(
             path,

@@ -45,7 +45,7 @@ def read_mjlab_npz(
     validate: bool = True,
     limits: Limits = DEFAULT_LIMITS,
 ) -> Motion:
-    """Parse an already-opened NpzFile (allow_pickle=False) in mjlab's layout.
+    """Parse an already-opened npz (`safe_npz.SafeNpz`, or numpy's NpzFile) in mjlab's layout.
 
     `fps` is used only when the file has no `fps` array.
     """
@@ -73,7 +73,12 @@ def read_mjlab_npz(
         )
     nb = body_pos.shape[1]
     if "body_names" in keys:
-        names = tuple(str(n) for n in np.asarray(npz["body_names"]).reshape(-1))
+        raw_names = np.asarray(npz["body_names"]).reshape(-1)
+        if raw_names.size != nb:  # checked before turning each into a string: the array may be huge
+            raise MotionFormatError(
+                path, "body_names", f"expected {nb} names (one per body_pos_w body), got {raw_names.size}"
+            )
+        names = tuple(str(n) for n in raw_names)
         names_source = "file"
     elif nb == len(MJLAB_G1_BODIES):
         names, names_source = MJLAB_G1_BODIES, "inferred: mjlab G1 depth-first body order"

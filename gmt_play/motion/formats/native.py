@@ -23,6 +23,8 @@ from gmt_play.motion.motion import JOINT_SETS, Motion, joint_set_for
 
 FORMAT_TAG = "gmt-play-motion"
 VERSION = 1
+# Names are turned into Python strings one by one: bound the count first (real files: 23-38).
+MAX_NAMES = 10_000
 
 
 def write_native(motion: Motion, path: str | Path) -> Path:
@@ -53,8 +55,14 @@ def is_native(keys) -> bool:
     return "format" in keys and "root_quat_wxyz" in keys
 
 
+def _names(path: str | Path, field: str, arr: np.ndarray) -> tuple[str, ...]:
+    if arr.ndim != 1 or arr.size > MAX_NAMES:
+        raise MotionFormatError(path, field, f"expected a list of at most {MAX_NAMES} names, got shape {arr.shape}")
+    return tuple(str(n) for n in arr)
+
+
 def read_native(path: str | Path, npz) -> Motion:
-    """Parse an already-opened NpzFile (allow_pickle=False) in the native layout."""
+    """Parse an already-opened npz (`safe_npz.SafeNpz`, or numpy's NpzFile) in the native layout."""
     tag = str(npz["format"])
     if tag != FORMAT_TAG:
         raise MotionFormatError(path, "format", f"expected {FORMAT_TAG!r}, got {tag!r}")
@@ -72,13 +80,13 @@ def read_native(path: str | Path, npz) -> Motion:
     except ValueError as err:
         raise MotionFormatError(path, "joint_pos", str(err)) from None
     if "joint_names" in npz:
-        names = tuple(str(n) for n in npz["joint_names"])
+        names = _names(path, "joint_names", npz["joint_names"])
         if names != JOINT_SETS[joint_set]:
             raise MotionFormatError(
                 path, "joint_names", f"expected the {joint_set} order {list(JOINT_SETS[joint_set])}"
             )
     body_pos = np.asarray(npz["body_pos"], dtype=np.float64) if "body_pos" in npz else None
-    body_names = tuple(str(n) for n in npz["body_names"]) if "body_names" in npz else None
+    body_names = _names(path, "body_names", npz["body_names"]) if "body_names" in npz else None
     meta = json.loads(str(npz["meta_json"])) if "meta_json" in npz else {}
     return Motion(
         fps=float(npz["fps"]),
