@@ -31,3 +31,25 @@ def gating_policy(folder: Path, experts: int = 3, name: str = "moe_test") -> Pat
     cfg.gating_output = "gating"
     write_metadata(path, cfg, GMT_OFFICIAL)
     return path
+
+
+def raising_policy(folder: Path, name: str = "boom") -> Path:
+    """A GMT-sized TorchScript policy that loads (its all-zero probe passes) but raises on every real
+    observation, with a sidecar config on the GMT preset."""
+    import torch
+
+    class Boom(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.body = torch.nn.Linear(2154, 23)
+
+        def forward(self, obs):
+            if bool(obs.abs().sum() > 0):
+                raise RuntimeError("boom: the forward pass failed")
+            return self.body(obs) * 0.0
+
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.pt"
+    torch.jit.script(Boom()).save(str(path))
+    (folder / f"{name}.toml").write_text('base = "gmt"\n')
+    return path

@@ -35,7 +35,9 @@ def humanml3d(seconds: float = 3.0) -> bytes:
 
 @pytest.fixture
 def client(tmp_path):
-    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=tmp_path / "no-policies", max_sessions=2)
+    cfg = ServeConfig(
+        data_dir=tmp_path / "data", policies_dir=tmp_path / "no-policies", max_sessions=2, allowed_hosts=["testserver"]
+    )
     with TestClient(create_app(cfg)) as c:
         yield c
 
@@ -183,7 +185,7 @@ def test_a_policy_that_cannot_run_leaves_the_running_one_and_its_gating(tmp_path
     mjlab = shared_path("data", "policies", "mjlab_B_Fence1", "B_Fence1.onnx")
     policies = tmp_path / "policies"
     gating_policy(policies)
-    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies, max_sessions=1)
+    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies, max_sessions=1, allowed_hosts=["testserver"])
     app = create_app(cfg)
     ref = app.state.catalog.add_policy_file(mjlab)
     with TestClient(app) as c:

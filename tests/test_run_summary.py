@@ -203,7 +203,7 @@ def test_summary_run_csv_and_run_json_endpoints(tmp_path, policies_dir):
     from gmt_play.server.app import create_app
     from gmt_play.server.config import ServeConfig
 
-    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies_dir)
+    cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies_dir, allowed_hosts=["testserver"])
     with TestClient(create_app(cfg)) as c:
         sid = c.post("/api/sessions", json={}).json()["id"]
         ctl = lambda **b: c.post(f"/api/sessions/{sid}/control", json=b)  # noqa: E731

@@ -25,6 +25,8 @@ def policies_dir(tmp_path_factory):
 
 
 def make_client(tmp_path, policies: Path | None = None, **kw) -> TestClient:
+    # The TestClient's requests say Host "testserver": allowed here, as a playground would allow a name.
+    kw.setdefault("allowed_hosts", ["testserver"])
     cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies or tmp_path / "no-policies", **kw)
     return TestClient(create_app(cfg))
 
@@ -73,7 +75,8 @@ def test_kinematic_session_streams_and_obeys_controls(client):
     ctl = lambda **b: client.post(f"/api/sessions/{sid}/control", json=b)  # noqa: E731
     assert ctl(action="pause").json()["playing"] is False
     assert ctl(action="seek", time=2.0).json()["motion_time"] == pytest.approx(2.0)
-    assert ctl(action="speed", value=5.0).json()["speed"] == 2.0  # clipped to 0.1-2
+    assert ctl(action="speed", value=2.0).json()["speed"] == 2.0
+    assert ctl(action="speed", value=5.0).status_code == 422  # 0.1-2
     walk = client.get("/api/motions", params={"q": "walk"}).json()["motions"][0]["id"]
     assert ctl(action="motion", motion_id=walk, blend=0.5).json()["motion"]["name"] == "walk_forward"
     assert ctl(action="queue", motion_ids=[walk, walk]).json()["queue"] == [walk, walk]

@@ -14,7 +14,7 @@
  *   page       #banner (no-policy message), #fatal (e.g. "all sessions are in use"), #session-info,
  *              #session-id (full id in its title), #mode, #ws-state
  *   layout     #topbar, #layout, #controls (left), #view-wrap (middle), #plots (right), #view-overlay
- *   policy     #policy-select, #policy-upload-box (details), #policy-file, #policy-config,
+ *   policy     #policy-select, #policy-upload-box (details), #policy-file, #policy-config, #policy-extra,
  *              #policy-upload (button), #policy-status
  *   motion     #motion-search, #motion-category, #motion-select, #motion-description, #motion-quality
  *              (retarget report of a human-motion upload), #motion-upload (file input: uploads on
@@ -788,6 +788,7 @@ async function uploadPolicy() {
   form.append("file", file);
   const config = $("policy-config").files[0];
   if (config) form.append("config_file", config);
+  for (const extra of $("policy-extra").files) form.append("extra_files", extra);
   setStatus("policy-status", `uploading ${file.name}…`);
   try {
     const entry = await api("/api/policies", { method: "POST", body: form });

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,8 +68,12 @@ def open_policy(path: str | Path, gating_output: str | None = None) -> Policy:
     return OnnxPolicy(path, gating_output=gating_output)
 
 
-def load_policy(path: str | Path, config: str | None = None, spec: str | None = None) -> LoadedPolicy:
-    """Open `path` (ONNX or TorchScript); the config comes from --config, else the file's metadata."""
+def load_policy(
+    path: str | Path, config: str | None = None, spec: str | None = None,
+    check: Callable[[PolicyConfig], None] | None = None,
+) -> LoadedPolicy:  # fmt: skip
+    """Open `path` (ONNX or TorchScript); the config comes from --config, else the file's metadata.
+    `check` sees the config before any file it names (spec, robot MJCF) is opened, and may raise."""
     policy = open_policy(path)
     cfg = load_config(config) if config else config_from_metadata(policy.metadata, str(path))
     if cfg is None:
@@ -76,6 +81,8 @@ def load_policy(path: str | Path, config: str | None = None, spec: str | None = 
             f"{path}: the file carries no gmt-play or mjlab metadata; give a policy config with --config "
             "(a built-in name such as 'gmt', or a TOML/JSON file; see docs/policy_config.md)"
         )
+    if check is not None:
+        check(cfg)
     kind = (
         "mjlab"
         if cfg.name == "mjlab" and not config

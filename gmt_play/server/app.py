@@ -1,27 +1,48 @@
 """The FastAPI application: the web page, a REST + WebSocket API, and each session's viser view
-proxied under /viser/<session>/ so that everything is reachable through one port."""
+proxied under /viser/<session>/ so that everything is reachable through one port.
+
+In front of it: a request body limit (the upload limit plus room for the form), and on a tokenless
+loopback bind a Host check. Every JSON answer has NaN and infinities as null.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import csv
 import io
+import json
 import time
 from contextlib import asynccontextmanager
-from typing import Literal
+from typing import Annotated, Literal
 
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket, WebSocketDisconnect
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel
+from pydantic import BaseModel, Field, model_validator
 
 from gmt_play import __version__
 from gmt_play.server.catalog import Catalog, UploadError, hide_paths
 from gmt_play.server.config import ServeConfig
+from gmt_play.server.guards import BodyLimit, HostCheck
 from gmt_play.server.jobs import JobBoard
 from gmt_play.server.manager import SessionLimitError, SessionManager
+from gmt_play.server.session import SessionFailed, json_safe
 
 CHUNK = 1 << 20
+FORM_ROOM = 256 * 1024  # what a request may carry beyond the upload limit: form fields, a config, part headers
+
+
+class SafeJSONResponse(JSONResponse):
+    """JSON without NaN or infinities (as null): one bad number must not make an endpoint fail."""
+
+    def render(self, content) -> bytes:
+        return json.dumps(json_safe(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Name = Annotated[str, Field(max_length=200)]
 
 
 class SessionCreate(BaseModel):
@@ -37,21 +58,32 @@ class Control(BaseModel):
 
     action: Literal["play", "pause", "step", "reset", "seek", "start_here", "speed", "loop", "push", "random_push",
                     "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset", "upload_status"]  # fmt: skip
-    time: float | None = None
-    value: float | bool | None = None
-    direction: float | None = None
-    strength: float | None = None
-    interval: float | None = None
-    motion_id: str | None = None
-    blend: float | None = None
-    motion_ids: list[str] | None = None
-    joints: dict[str, float] | None = None
-    weight: float | None = None
-    degrees: float | None = None
+    # Every number finite and in range: a NaN would reach the simulation and every later state.
+    time: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    value: Finite | bool | None = None  # speed 0.1-2 (checked below), loop / auto_reset on or off
+    direction: Finite | None = None
+    strength: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] | None = None
+    interval: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] | None = None
+    motion_id: Name | None = None
+    blend: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] | None = None
+    motion_ids: Annotated[list[Name], Field(max_length=100)] | None = None
+    joints: Annotated[dict[Annotated[str, Field(max_length=100)], Finite], Field(max_length=64)] | None = None
+    weight: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = None
+    degrees: Finite | None = None
     follow: bool | None = None
     visible: bool | None = None
-    policy_id: str | None = None
-    text: str | None = None
+    policy_id: Name | None = None
+    text: Annotated[str, Field(max_length=2000)] | None = None
+
+    @model_validator(mode="after")
+    def _fits_the_action(self) -> Control:
+        needed = {"seek": "time", "speed": "value", "loop": "value", "auto_reset": "value", "motion": "motion_id",
+                  "queue": "motion_ids", "heading": "degrees"}.get(self.action)  # fmt: skip
+        if needed is not None and getattr(self, needed) is None:
+            raise ValueError(f"{self.action} needs {needed!r}")
+        if self.action == "speed" and (isinstance(self.value, bool) or not 0.1 <= self.value <= 2.0):
+            raise ValueError(f"speed: value must be a number from 0.1 to 2, got {self.value!r}")
+        return self
 
 
 async def _read_limited(upload: UploadFile, limit: int) -> bytes:
@@ -65,10 +97,16 @@ async def _read_limited(upload: UploadFile, limit: int) -> bytes:
 
 
 def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
-    catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps)
+    catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps,
+                                 max_uploads=config.max_uploads_per_session,
+                                 max_upload_frames=config.max_upload_frames_per_session)  # fmt: skip
+    # At start no session exists: a session-id folder under uploads is a crashed server's leftover.
+    orphans = catalog.remove_orphaned_uploads()
+    jobs = JobBoard()
     manager = SessionManager(catalog, config.max_sessions, config.idle_timeout_s, config.viser_port,
                              direct_view=not config.public, processes=config.session_processes,
-                             upload_limit=config.upload_limit_bytes)  # fmt: skip
+                             upload_limit=config.upload_limit_bytes, grace_s=config.session_grace_s,
+                             on_close=jobs.forget_owner)  # fmt: skip
 
     @asynccontextmanager
     async def lifespan(_: FastAPI):
@@ -76,9 +114,16 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         manager.shutdown()
 
     app = FastAPI(title="gmt-play playground", version=__version__, lifespan=lifespan,
+                  default_response_class=SafeJSONResponse,
                   description="Run G1 tracking policies in MuJoCo from the browser.")  # fmt: skip
-    jobs = JobBoard()
     app.state.catalog, app.state.manager, app.state.config, app.state.jobs = catalog, manager, config, jobs
+    app.state.orphans_removed = orphans
+    limit_mb = config.upload_limit_bytes / 2**20
+    app.add_middleware(BodyLimit, limit=config.upload_limit_bytes + FORM_ROOM,
+                       detail=f"the request is over the upload limit of {limit_mb:g} MB (all its files together; "
+                       "serve --upload-limit-mb sets it)")  # fmt: skip
+    if config.host_checked:  # added last: the outermost guard, before anything reads the request
+        app.add_middleware(HostCheck, allowed=config.host_names())
 
     # Every message the page shows goes through hide_paths: the server's file layout is not the user's business.
     @app.exception_handler(KeyError)
@@ -92,6 +137,21 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     @app.exception_handler(ValueError)
     async def _bad_request(_: Request, err: ValueError):
         return JSONResponse({"detail": hide_paths(str(err))}, status_code=400)
+
+    @app.exception_handler(SessionFailed)
+    async def _session_failed(_: Request, err: SessionFailed):
+        """The session's steps raise (its policy, say): the request was fine, the session cannot do it."""
+        return JSONResponse({"detail": hide_paths(str(err))}, status_code=409)
+
+    @app.exception_handler(TimeoutError)
+    async def _no_answer(_: Request, err: TimeoutError):
+        """A session that does not answer (a hung one is stopped meanwhile): the reason, never a 500."""
+        return JSONResponse({"detail": hide_paths(str(err))}, status_code=503)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_: Request, err: RequestValidationError):
+        # The refused input is echoed back: a NaN in it must not turn the 422 into a 500.
+        return SafeJSONResponse({"detail": jsonable_encoder(err.errors())}, status_code=422)
 
     # -- page ----------------------------------------------------------------------------------------
 
@@ -108,7 +168,7 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     def health():
         return {"status": "ok", "version": __version__, "sessions": manager.active(),
                 "max_sessions": manager.max_sessions, "policies": len(catalog.list_policies(None)),
-                "motions": len(catalog.list_motions(None))}  # fmt: skip
+                "motions": len(catalog.list_motions(None)), "skipped": [s.public() for s in catalog.skipped]}  # fmt: skip
 
     @app.get("/api/policies")
     def policies(session: str | None = None):
@@ -119,12 +179,17 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
 
     @app.post("/api/policies")
     async def upload_policy(session_id: str = Form(...), file: UploadFile = File(...),
-                            config_file: UploadFile | None = File(None)):  # fmt: skip
+                            config_file: UploadFile | None = File(None),
+                            extra_files: list[UploadFile] | None = File(None)):  # fmt: skip
+        """`extra_files`: what the config names (an observation spec, a robot MJCF and its meshes),
+        by the names it uses; a config may name nothing else but built-in names."""
         manager.get(session_id)
         data = await _read_limited(file, config.upload_limit_bytes)
         cfg = await _read_limited(config_file, config.upload_limit_bytes) if config_file else None
+        extras = [(f.filename or "", await _read_limited(f, config.upload_limit_bytes)) for f in extra_files or []]
         entry = await asyncio.to_thread(catalog.upload_policy, session_id, file.filename or "", data,
-                                        config.upload_limit_bytes, config_file.filename if config_file else None, cfg)  # fmt: skip
+                                        config.upload_limit_bytes, config_file.filename if config_file else None, cfg,
+                                        extras)  # fmt: skip
         return entry.public()
 
     @app.get("/api/motions")
@@ -177,8 +242,8 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
             policy_id = catalog.default_policy().id
         try:
             s = await asyncio.to_thread(manager.create, motion_id, policy_id)
-        except SessionLimitError as err:
-            return JSONResponse({"detail": str(err)}, status_code=503)
+        except (SessionLimitError, TimeoutError) as err:  # all in use, or a session process that did not start
+            return JSONResponse({"detail": hide_paths(str(err))}, status_code=503)
         return s.state()
 
     @app.get("/api/sessions/{sid}")
@@ -196,8 +261,7 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     @app.delete("/api/sessions/{sid}")
     def delete_session(sid: str):
         manager.get(sid)
-        manager.close(sid)
-        jobs.forget_owner(sid)
+        manager.close(sid)  # its uploads and jobs go with it
         return {"closed": sid}
 
     @app.get("/api/sessions/{sid}/metrics.csv")
@@ -274,9 +338,20 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
             finally:
                 closed.set()
 
+        def gone() -> str | None:
+            """Why the session cannot stream any more (ended, or closed), or None."""
+            if manager.sessions.get(sid) is not s:
+                return manager.gone.get(sid, "closed")
+            return getattr(s, "ended", None)
+
         watcher = asyncio.create_task(watch())
         try:
             while not closed.is_set():
+                why = gone()
+                if why is not None:  # the page is told why, then (1008) that the session is gone
+                    await ws.send_text(json.dumps({"status": "ended", "reason": hide_paths(why), "ended": True}))
+                    await ws.close(code=1008)
+                    break
                 pending = [(q, m) for q, m in list(s.messages) if q > last]
                 if len(pending) > 50:  # far behind: skip ahead rather than replay a backlog
                     pending = pending[-1:]

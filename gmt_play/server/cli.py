@@ -22,6 +22,13 @@ def register(sub) -> None:
     p.add_argument("--csv-fps", type=float, default=None, help="frame rate of dataset CSV files")
     p.add_argument("--token", default=None, help="access token for non-loopback binds (default: generated)")
     p.add_argument("--no-auth", action="store_true", help="allow a non-loopback bind without a token")
+    p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                   help="a further host name the tokenless local playground answers to (repeatable; "
+                   "127.0.0.1, localhost and [::1] always work)")  # fmt: skip
+    p.add_argument("--max-uploads", type=int, default=d.max_uploads_per_session,
+                   help=f"uploads a session may hold (default {d.max_uploads_per_session})")  # fmt: skip
+    p.add_argument("--max-upload-frames", type=int, default=d.max_upload_frames_per_session,
+                   help=f"frames a session's uploaded motions may hold in all (default {d.max_upload_frames_per_session})")  # fmt: skip
     p.set_defaults(func=_serve)
 
 
@@ -37,7 +44,8 @@ def _serve(args: argparse.Namespace) -> int:
         host=args.host, port=args.port, viser_port=args.viser_port, policies_dir=Path(args.policies),
         motions_dirs=[Path(m) for m in args.motions] if args.motions else ServeConfig().motions_dirs,
         data_dir=Path(args.data_dir), max_sessions=args.max_sessions, upload_limit_mb=args.upload_limit_mb,
-        csv_fps=args.csv_fps, no_auth=args.no_auth,
+        csv_fps=args.csv_fps, no_auth=args.no_auth, allowed_hosts=list(args.allowed_host),
+        max_uploads_per_session=args.max_uploads, max_upload_frames_per_session=args.max_upload_frames,
     )  # fmt: skip
     if cfg.public and not cfg.no_auth:
         cfg.token = args.token or secrets.token_urlsafe(24)
@@ -46,7 +54,8 @@ def _serve(args: argparse.Namespace) -> int:
         from gmt_play.server.auth import TokenAuth
 
         app = TokenAuth(app, cfg.token)
-    catalog = (app.app if cfg.token else app).state.catalog
+    state = (app.app if cfg.token else app).state
+    catalog = state.catalog
     n_pol = len(catalog.list_policies(None))
     url = f"http://{'127.0.0.1' if cfg.host in ('0.0.0.0', '::') else cfg.host}:{cfg.port}/"
     print(f"gmt-play serve: {url}{'?token=' + cfg.token if cfg.token else ''}", flush=True)
@@ -55,8 +64,18 @@ def _serve(args: argparse.Namespace) -> int:
           + f"; {len(catalog.list_motions(None))} motions; uploads under {cfg.data_dir}", flush=True)  # fmt: skip
     if cfg.public and cfg.no_auth:
         print("  WARNING: listening on a public address without a token (--no-auth)", flush=True)
+    _report_start(catalog.skipped, state.orphans_removed, catalog.upload_dir)
     # Open WebSockets (streams, 3D views) must not hold a shutdown forever.
     uvicorn.run(
         app, host=cfg.host, port=cfg.port, log_level="warning", ws="websockets-sansio", timeout_graceful_shutdown=3
     )
     return 0
+
+
+def _report_start(skipped: list, orphans: list[str], upload_dir: Path) -> None:
+    """What the server left out, and why: a file that is not listed is otherwise a silent mystery."""
+    for s in skipped:
+        print(f"  skipped {s.kind}: {s}", flush=True)
+    if orphans:
+        print(f"  removed {len(orphans)} upload folder{'' if len(orphans) == 1 else 's'} of sessions that no "
+              f"longer exist (a previous server's) from {upload_dir}", flush=True)  # fmt: skip

@@ -31,10 +31,28 @@ class ServeConfig:
     csv_fps: float | None = None  # frame rate for dataset CSV files that do not say theirs
     web_dir: Path = REPO / "web"
     session_processes: bool = True  # each session in its own process (isolation, all cores)
+    # Uploads a session may hold at once (motions and policies), and the frames of its motions in all:
+    # an upload is read into memory and stays there while its session lives.
+    max_uploads_per_session: int = 20
+    max_upload_frames_per_session: int = 2_000_000
+    # A session process that leaves a request unanswered this long is taken for hung: it is stopped
+    # and its slot freed (commands get the session's own 10 s on top).
+    session_grace_s: float = 10.0
+    # Host names a tokenless loopback playground answers to besides 127.0.0.1, localhost, [::1] and
+    # the bound host (any port): everything else is refused, which stops DNS rebinding.
+    allowed_hosts: list[str] = field(default_factory=list)
 
     @property
     def public(self) -> bool:
         return self.host not in LOOPBACK
+
+    @property
+    def host_checked(self) -> bool:
+        """Tokenless loopback: nothing but the Host header tells a local page from a rebinding one."""
+        return self.host in LOOPBACK and not self.token
+
+    def host_names(self) -> list[str]:
+        return sorted({"127.0.0.1", "localhost", "::1", self.host, *self.allowed_hosts})
 
     @property
     def upload_limit_bytes(self) -> int:

@@ -1,11 +1,20 @@
 """One playground session: a simulation (or kinematic playback) in its own thread, paced to real
-time × speed, driven by commands, publishing a state message per control step."""
+time × speed, driven by commands, publishing a state message per control step.
+
+Faults: an exception in a step (a policy whose forward pass raises, a simulation that breaks) ends
+the run with status "failed" and the reason ("policy error: ..."), which the state and the stream
+carry; the session lives on. Play, step, reset and start-here then try one step at once and raise
+`SessionFailed` with the reason while the fault stays; choosing another policy clears it.
+"""
 
 from __future__ import annotations
 
 import collections
 import json
+import logging
+import math
 import queue
+import re
 import threading
 import time
 import uuid
@@ -16,7 +25,7 @@ import numpy as np
 from gmt_play import quat
 from gmt_play.motion.library import MotionState
 from gmt_play.robot.robot import load_robot
-from gmt_play.server.catalog import unrunnable_reason
+from gmt_play.server.catalog import hide_paths, unrunnable_reason
 from gmt_play.server.live_reference import LiveReference
 from gmt_play.server.run_log import RunInfo, RunLog, StepMetrics, planned_steps, step_metrics
 from gmt_play.server.scene import SessionScene
@@ -29,6 +38,57 @@ KINEMATIC_DT = 0.02
 # viser flushes scene updates to browsers at about 30 Hz whatever we send, so drawing every control
 # step (50 Hz) would only burn CPU; the state stream stays at the control rate.
 VIEW_HZ = 30.0
+COMMAND_TIMEOUT_S = 10.0  # how long a command waits for the session thread
+REASON_CHARS = 300
+
+log = logging.getLogger("gmt_play.server")
+
+
+class SessionFailed(ValueError):
+    """A step of the session raised, and still does: the message is the reason, for the user."""
+
+
+class PolicyError(RuntimeError):
+    """The policy's forward pass raised (told apart from the simulation's own errors)."""
+
+
+class _GuardedPolicy:
+    """The loaded policy, whose exceptions come out as PolicyError; everything else passes through."""
+
+    def __init__(self, policy):
+        self._policy = policy
+
+    def __call__(self, *args, **kwargs):
+        try:
+            return self._policy(*args, **kwargs)
+        except Exception as err:
+            raise PolicyError(_short(err)) from err
+
+    def __getattr__(self, name):
+        return getattr(self._policy, name)
+
+
+def _short(err: BaseException) -> str:
+    """One line of an exception: TorchScript puts the real error on the last of many lines."""
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    text = lines[-1] if lines else ""
+    if not re.match(r"^[\w.]*(Error|Exception)\b", text):
+        text = f"{type(err).__name__}: {text}" if text else type(err).__name__
+    return text[:REASON_CHARS]
+
+
+def json_safe(value):
+    """`value` with every NaN or infinity as None: JSON has no such numbers, and one of them in a
+    state would make every later state request fail."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return json_safe(value.item())
+    return value
 
 
 @dataclass
@@ -36,7 +96,7 @@ class Command:
     action: str
     args: dict = field(default_factory=dict)
     done: threading.Event = field(default_factory=threading.Event)
-    error: str | None = None
+    error: Exception | None = None
 
 
 class PlaygroundSession:
@@ -65,6 +125,8 @@ class PlaygroundSession:
         self.random_push_interval = 2.0
         self.queue_ids: list[str] = []
         self.auto_reset = False  # restart from the beginning after a fall instead of pausing
+        self.fault: str | None = None  # why the last step raised; None while steps work
+        self._died: str | None = None  # why the session thread stopped, when it stopped by itself
         self._rng = np.random.default_rng()
         self._stop = threading.Event()
         self._closed = False
@@ -95,6 +157,7 @@ class PlaygroundSession:
             loaded = load_policy(policy_entry.path, config=policy_entry.config)
             if loaded.kind == "mjlab":
                 raise ValueError(unrunnable_reason(loaded.kind))
+            loaded.policy = _GuardedPolicy(loaded.policy)
             robot = build_robot(loaded)
         else:
             robot = load_robot("g1_23dof")
@@ -114,6 +177,7 @@ class PlaygroundSession:
         self.step_count = 0
         self.reason = None
         self.status = "running"
+        self.fault = None
 
     def _on_view_upload(self, _event) -> None:
         f = self.scene.upload_button.value
@@ -145,31 +209,50 @@ class PlaygroundSession:
 
     # -- commands (called from API threads) -----------------------------------------------------------
 
-    def command(self, action: str, timeout: float = 10.0, **args) -> None:
-        """Queue a command for the session thread and wait for it; raises ValueError on failure."""
+    @property
+    def ended(self) -> str | None:
+        """Why the session cannot go on (its thread is gone), or None while it can."""
+        if self._closed:
+            return None
+        if self._died is None and not self._thread.is_alive():
+            self._died = "the session thread stopped"
+        return self._died
+
+    def command(self, action: str, timeout: float = COMMAND_TIMEOUT_S, **args) -> None:
+        """Queue a command for the session thread and wait for it; raises ValueError on failure
+        (SessionFailed when the session's steps still raise), TimeoutError when it does not answer."""
         self.last_seen = time.time()
+        if self.ended:
+            raise SessionFailed(f"the session has ended: {self.ended}")
         cmd = Command(action, args)
         self.commands.put(cmd)
         if not cmd.done.wait(timeout):
-            raise TimeoutError(f"session did not answer {action!r} within {timeout:g} s")
-        if cmd.error:
-            raise ValueError(cmd.error)
+            raise TimeoutError(f"the session did not answer {action!r} within {timeout:g} s")
+        if isinstance(cmd.error, SessionFailed):
+            raise SessionFailed(str(cmd.error))
+        if cmd.error is not None:
+            raise ValueError(str(cmd.error.args[0]) if isinstance(cmd.error, KeyError) else str(cmd.error))
 
     def _handle(self, cmd: Command) -> None:
         a, args = cmd.action, cmd.args
+        faulted = self.fault is not None
         if a == "play":
-            self.playing = True
-            if self.status != "running":  # after a fall or the end: start over on the clip
+            if self.status != "running":  # after a fall, a fault or the end: start over on the clip
                 self.reference.restart()
                 self._reset(0.0)
+            self._retry(faulted)
+            self.playing = True
         elif a == "pause":
             self.playing = False
         elif a == "step":
             self.playing = False
-            self._advance()
+            if faulted:  # a failed step is not skipped: play or reset try it again
+                raise SessionFailed(self.fault)
+            self._advance_guarded()
         elif a == "reset":
             self.reference.restart()
             self._reset(0.0)
+            self._retry(faulted)
             self.playing = True
         elif a == "seek":  # scrub while paused: move the reference (ghost) only
             self.playing = False
@@ -177,6 +260,7 @@ class PlaygroundSession:
             self._draw()
         elif a == "start_here":
             self._reset(self.motion_time)
+            self._retry(faulted)
             self.playing = True
         elif a == "speed":
             self.speed = float(np.clip(args["value"], 0.1, 2.0))
@@ -219,12 +303,42 @@ class PlaygroundSession:
         else:
             raise ValueError(f"unknown action {a!r}")
 
+    # -- faults --------------------------------------------------------------------------------------
+
+    def _retry(self, faulted: bool) -> None:
+        """After a fault, one step now: the caller hears at once (SessionFailed) whether it still fails."""
+        if faulted:
+            self.playing = False
+            self._advance_guarded()
+
+    def _advance_guarded(self) -> None:
+        """One step; an exception ends the run as failed, with the reason, instead of the thread."""
+        try:
+            self._advance()
+        except Exception as err:
+            raise self._fail(err) from None
+
+    def _fail(self, err: Exception) -> SessionFailed:
+        """Record a step that raised: the state and the stream say why; the caller raises the result."""
+        what = "policy error" if isinstance(err, PolicyError) else "session error"
+        detail = str(err) if isinstance(err, PolicyError) else _short(err)
+        reason = hide_paths(f"{what}: {detail}")
+        new = reason != self.fault  # a fault that repeats (a broken view) is logged and published once
+        self.fault, self.status, self.reason, self.playing = reason, "failed", reason, False
+        if new:
+            log.error("session %s: %s", self.id[:6], reason, exc_info=err)
+            try:
+                self._publish(None)
+            except Exception:  # the fault may be in what a message reads; the state still says it
+                log.exception("session %s: could not publish the fault", self.id[:6])
+        return SessionFailed(reason)
+
     # -- simulation ----------------------------------------------------------------------------------
 
     def _reset(self, start_time: float, new_run: bool = True) -> None:
         self._rtf_reset = True
         self.motion_time = float(start_time)
-        self.status, self.reason = "running", None
+        self.status, self.reason, self.fault = "running", None, None
         if self.sim is not None:
             self.sim.reset(start_time=self.motion_time)
         if new_run:
@@ -362,7 +476,7 @@ class PlaygroundSession:
             msg.update(errors=None, gating=None, torque_ratio=None)
         with self.new_message:
             self.seq += 1
-            self.messages.append((self.seq, json.dumps(msg)))
+            self.messages.append((self.seq, json.dumps(json_safe(msg), allow_nan=False)))
             self.latest = msg
             self.new_message.notify_all()
         if self.on_message is not None:
@@ -371,27 +485,43 @@ class PlaygroundSession:
     # -- the thread ----------------------------------------------------------------------------------
 
     def _run(self) -> None:
-        self._reset(0.0)
+        try:
+            self._loop()
+        except BaseException as err:  # what the loop does not handle: the session is over, and says why
+            self._died = hide_paths(f"the session thread stopped: {_short(err)}")
+            log.error("session %s: %s", self.id[:6], self._died, exc_info=err)
+
+    def _answer_commands(self) -> None:
+        while True:
+            try:
+                cmd = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._handle(cmd)
+            except Exception as err:  # a bad command never kills the session
+                cmd.error = err
+            finally:
+                cmd.done.set()
+
+    def _loop(self) -> None:
+        try:
+            self._reset(0.0)
+        except Exception as err:
+            self._fail(err)
         next_t = time.perf_counter()
         self._sim_clock = 0.0
         window: collections.deque[tuple[float, float]] = collections.deque(maxlen=50)
         while not self._stop.is_set():
-            try:
-                while True:
-                    cmd = self.commands.get_nowait()
-                    try:
-                        self._handle(cmd)
-                    except Exception as err:  # a bad command never kills the session
-                        cmd.error = str(err)
-                    finally:
-                        cmd.done.set()
-            except queue.Empty:
-                pass
+            self._answer_commands()
             now = time.perf_counter()
             if not self.playing:
                 next_t = now
                 window.clear()  # the real-time factor measures playing time only
-                self.scene.redraw_if_needed()  # a view opened while paused gets the current pose
+                try:
+                    self.scene.redraw_if_needed()  # a view opened while paused gets the current pose
+                except Exception as err:
+                    self._fail(err)
                 self._stop.wait(0.01)
                 continue
             if now < next_t:
@@ -400,7 +530,10 @@ class PlaygroundSession:
             if getattr(self, "_rtf_reset", False):
                 window.clear()
                 self._rtf_reset = False
-            self._advance()
+            try:
+                self._advance_guarded()
+            except SessionFailed:
+                continue  # failed and paused: the state and the stream say why
             self._sim_clock += self.control_dt
             window.append((time.perf_counter(), self._sim_clock))
             if len(window) > 1 and window[-1][0] > window[0][0]:
@@ -412,7 +545,7 @@ class PlaygroundSession:
     def state(self) -> dict:
         self.last_seen = time.time()
         latest = getattr(self, "latest", {})
-        return {
+        return json_safe({
             "id": self.id,
             "mode": self.mode,
             "policy": None if self.policy_entry is None else self.policy_entry.public(),
@@ -439,11 +572,11 @@ class PlaygroundSession:
             "clip_time": round(self.reference.clip_time(self.motion_time), 4),
             "duration": float(self.reference.lib.durations[self.reference.segment.clip]),
             **{k: latest.get(k) for k in ("seq", "step", "errors", "gating", "torque_ratio")},
-        }  # fmt: skip
+        })  # fmt: skip
 
     def summary(self) -> dict:
         """The current run's summary (see run_log), with the session's status."""
-        return {**self.run.summary(), "status": self.status, "reason": self.reason}
+        return json_safe({**self.run.summary(), "status": self.status, "reason": self.reason})
 
     def run_csv(self) -> str:
         """Every stored step of the current run as CSV."""

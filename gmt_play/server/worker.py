@@ -4,6 +4,11 @@ server or the other sessions with it, and sessions use all cores (no shared GIL)
 The API process talks to a worker through a duplex pipe: commands go in and are answered with the
 session state; stream messages come out as they are published. `RemoteSession` offers the same
 interface the API uses on an in-process `PlaygroundSession`.
+
+A worker answers every request at once (exports run beside its loop), so one that leaves a request
+unanswered for the grace period is hung: it is killed, the request gets `SessionHung` (503 with the
+reason) and the session has ended (the manager frees its slot). A worker that dies ends its session
+the same way, with its exit code as the reason.
 """
 
 from __future__ import annotations
@@ -17,13 +22,36 @@ from dataclasses import asdict
 from pathlib import Path
 
 from gmt_play.server.catalog import MotionEntry, PolicyEntry
-from gmt_play.server.session import HISTORY_STEPS, MESSAGE_BACKLOG
+from gmt_play.server.session import COMMAND_TIMEOUT_S, HISTORY_STEPS, MESSAGE_BACKLOG, SessionFailed
 
 START_TIMEOUT_S = 60.0
+GRACE_S = 10.0
+QUERIES = {"state", "metrics", "summary"}  # answered from the worker's loop at once (no session thread)
+EXPORTS = {"run_csv", "run_json", "recording"}  # may take a while: run beside the worker's loop
 
 
 class SessionEnded(KeyError):
     pass
+
+
+class SessionHung(TimeoutError):
+    """The session's process stopped answering and was stopped: the message is the reason."""
+
+
+def _error_kind(err: Exception) -> tuple[str, str]:
+    """An exception as it crosses the pipe: (kind, message); see `_remote_error`."""
+    if isinstance(err, SessionFailed):
+        return "failed", str(err)
+    if isinstance(err, TimeoutError):
+        return "timeout", str(err)
+    if isinstance(err, ValueError):
+        return "value", str(err)
+    return "value", f"{type(err).__name__}: {err}"
+
+
+def _remote_error(kind: str, message: str) -> Exception:
+    return {"failed": SessionFailed, "timeout": TimeoutError, "hung": SessionHung,
+            "ended": SessionEnded}.get(kind, ValueError)(message)  # fmt: skip
 
 
 class _WorkerCatalog:
@@ -77,36 +105,45 @@ def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries:
         send(("started", str(err), None))
         return
     send(("started", None, session.state()))
+
+    def answer(rid: int, action: str, args: dict) -> None:
+        try:
+            send(("ack", rid, None, _answer(session, action, args)))
+        except Exception as err:  # reported to the caller; the session lives on
+            send(("ack", rid, _error_kind(err), None))
+
     while True:
         try:
             kind, rid, action, args, more = conn.recv()
         except (EOFError, OSError):
             break
         catalog.add(more or {})
-        try:
-            if action == "close":
-                session.close()
-                send(("ack", rid, None, None))
-                break
-            if action == "state":
-                result = {**session.state(), "view_clients": session.scene.num_clients()}
-            elif action == "metrics":
-                result = list(session.metric_rows)
-            elif action == "summary":
-                result = session.summary()
-            elif action == "run_csv":
-                result = session.run_csv()
-            elif action == "run_json":
-                result = session.run_json()
-            elif action == "recording":
-                result = session.recording_bytes(args["data_dir"])
-            else:
-                session.command(action, **args)
-                result = session.state()
-            send(("ack", rid, None, result))
-        except Exception as err:  # reported to the caller; the session lives on
-            send(("ack", rid, f"{type(err).__name__}: {err}" if not isinstance(err, ValueError) else str(err), None))
+        if action == "close":
+            session.close()
+            send(("ack", rid, None, None))
+            break
+        if action in EXPORTS:  # the loop keeps answering meanwhile: silence then means a hung process
+            threading.Thread(target=answer, args=(rid, action, args), daemon=True).start()
+        else:
+            answer(rid, action, args)
     session.close()
+
+
+def _answer(session, action: str, args: dict):
+    if action == "state":
+        return {**session.state(), "view_clients": session.scene.num_clients()}
+    if action == "metrics":
+        return list(session.metric_rows)
+    if action == "summary":
+        return session.summary()
+    if action == "run_csv":
+        return session.run_csv()
+    if action == "run_json":
+        return session.run_json()
+    if action == "recording":
+        return session.recording_bytes(args["data_dir"])
+    session.command(action, **args)
+    return session.state()
 
 
 class _SceneInfo:
@@ -125,8 +162,9 @@ class _SceneInfo:
 
 class RemoteSession:
     def __init__(self, catalog, sid: str, motion_id: str, policy_id: str | None, view_port: int, direct_view: bool,
-                 upload_limit: int = 50 * 2**20):  # fmt: skip
+                 upload_limit: int = 50 * 2**20, grace_s: float = GRACE_S):  # fmt: skip
         self.upload_limit = upload_limit
+        self.grace_s = float(grace_s)
         self.id = sid
         self.catalog = catalog
         self.created = self.last_seen = time.time()
@@ -134,6 +172,8 @@ class RemoteSession:
         self.messages: collections.deque[tuple[int, str]] = collections.deque(maxlen=MESSAGE_BACKLOG)
         self.seq = 0
         self.ended: str | None = None
+        self._hung = False  # ended because it stopped answering (then pending calls get SessionHung)
+        self._end_lock = threading.Lock()
         self._pending: dict[int, list] = {}
         self._ids = itertools.count()
         self._send_lock = threading.Lock()
@@ -146,11 +186,21 @@ class RemoteSession:
         )  # fmt: skip
         self.process.start()
         child.close()
-        if not self._conn.poll(START_TIMEOUT_S):
-            self.process.kill()
-            raise RuntimeError("the session process did not start in time")
+        deadline = time.monotonic() + START_TIMEOUT_S
         while True:  # the session thread may publish before the worker reports that it started
-            msg = self._conn.recv()
+            try:
+                if not self._conn.poll(max(deadline - time.monotonic(), 0.0)):
+                    raise TimeoutError(f"the session process did not start within {START_TIMEOUT_S:g} s")
+                msg = self._conn.recv()
+            except (EOFError, OSError, TimeoutError) as err:
+                self.process.kill()
+                self.process.join(5)
+                why = (
+                    str(err)
+                    if isinstance(err, TimeoutError)
+                    else (f"the session process stopped while starting (exit code {self.process.exitcode})")
+                )
+                raise SessionHung(why) from None
             if msg[0] == "started":
                 _, error, state = msg
                 break
@@ -174,7 +224,7 @@ class RemoteSession:
             entry = self.catalog.upload_motion(self.id, name, data, self.upload_limit)
             self.command("motion", motion_id=entry.id, blend=1.0)
             self.call("upload_status", text=f"uploaded *{entry.name}*: playing it")
-        except (UploadError, ValueError) as err:
+        except (UploadError, ValueError, TimeoutError, SessionEnded) as err:
             try:
                 self.call("upload_status", text=f"**upload failed:** {err}")
             except (ValueError, TimeoutError, SessionEnded):
@@ -207,17 +257,39 @@ class RemoteSession:
                     slot[0].set()
         self.process.join(1.0)
         code = self.process.exitcode
-        self.ended = "closed" if code == 0 else f"the simulation process stopped (exit code {code})"
+        self._end("closed" if code == 0 else f"the simulation process stopped (exit code {code})")
+        kind = "hung" if self._hung else "ended"
         for slot in list(self._pending.values()):
-            slot[1] = self.ended
+            slot[1] = (kind, f"session {self.id!r} has ended: {self.ended}")
             slot[0].set()
 
-    def call(self, action: str, timeout: float = 30.0, entries: dict | None = None, **args):
+    def _end(self, reason: str, hung: bool = False) -> bool:
+        """Record why the session ended; the first reason stays (a kill is not an ordinary exit)."""
+        with self._end_lock:
+            if self.ended is not None:
+                return False
+            self.ended, self._hung = reason, hung
+            return True
+
+    def _stop_hung(self, action: str, waited: float) -> SessionHung:
+        """The process left a request unanswered past the grace period: kill it (a stopped or stuck
+        process answers nothing, ever) so that its slot is freed."""
+        reason = (f"the simulation process stopped answering (no answer to {action!r} in {waited:g} s) "
+                  "and was stopped")  # fmt: skip
+        if self._end(reason, hung=True):
+            self.process.kill()
+        return SessionHung(f"session {self.id!r} has ended: {self.ended}")
+
+    def call(self, action: str, timeout: float | None = None, entries: dict | None = None, **args):
+        """Send a request and wait for its answer. `timeout` None: answered at once by a live process
+        (commands: within the session's own command time), so waiting past the grace period means the
+        process is hung, and it is stopped. A given `timeout` (exports): only this request gives up."""
         if self.ended:
-            raise SessionEnded(f"session {self.id!r} has ended: {self.ended}")
+            raise (SessionHung if self._hung else SessionEnded)(f"session {self.id!r} has ended: {self.ended}")
         rid = next(self._ids)
         slot = [threading.Event(), None, None]
         self._pending[rid] = slot
+        wait = timeout if timeout is not None else self.grace_s + (0 if action in QUERIES else COMMAND_TIMEOUT_S)
         try:
             try:
                 with self._send_lock:
@@ -226,12 +298,14 @@ class RemoteSession:
                 self._reader.join(3.0)  # it records how the process ended (its exit code)
                 why = self.ended or f"the simulation process stopped ({e})"
                 raise SessionEnded(f"session {self.id!r} has ended: {why}") from e
-            if not slot[0].wait(timeout):
-                raise TimeoutError(f"session did not answer {action!r} within {timeout:g} s")
+            if not slot[0].wait(wait):
+                if timeout is None:
+                    raise self._stop_hung(action, wait)
+                raise TimeoutError(f"the session did not answer {action!r} within {wait:g} s")
         finally:
             self._pending.pop(rid, None)
         if slot[1]:
-            raise ValueError(slot[1])
+            raise _remote_error(*slot[1])
         return slot[2]
 
     # -- the interface app.py uses ---------------------------------------------------------------
@@ -269,7 +343,7 @@ class RemoteSession:
     def close(self) -> None:
         if not self.ended:
             try:
-                self.call("close", timeout=10)
+                self.call("close", timeout=self.grace_s)
             except (ValueError, TimeoutError, SessionEnded):
                 pass
         self.process.join(5)
@@ -277,4 +351,4 @@ class RemoteSession:
             self.process.kill()
 
 
-__all__ = ["RemoteSession", "SessionEnded", "HISTORY_STEPS"]
+__all__ = ["RemoteSession", "SessionEnded", "SessionHung", "HISTORY_STEPS"]
