@@ -26,17 +26,27 @@ NJ = 23
 
 
 def _value(ts: TermSpec, ctx: ObsContext, offsets) -> np.ndarray:
-    """A term as the spec defines it: float64 output, its components, times its scale."""
+    """A term as the spec defines it: float64 output, its components, clipped, times its scale."""
     fn = TERMS[ts.term].fn
     v = fn(ctx, **ts.params) if offsets is None else fn(ctx, offsets=offsets, **ts.params)
     v = np.asarray(v, dtype=np.float64)
     if ts.components is not None:
         v = v[..., ts.components]
+    if ts.clip is not None:
+        v = np.clip(v, ts.clip[0], ts.clip[1])
     return v * np.asarray(ts.scale, dtype=np.float64)
 
 
+def _item_value(it, ctx) -> np.ndarray:
+    """A term (reference terms at offset 0) or a reference group, flattened frame by frame."""
+    if isinstance(it, TermSpec):
+        return _value(it, ctx, (0,) if TERMS[it.term].kind == "reference" else None).ravel()
+    offs = tuple(it.offsets)
+    return np.concatenate([_value(t, ctx, offs).reshape(len(offs), -1) for t in it.terms], axis=1).ravel()
+
+
 class PlainBuilder:
-    """Item by item, concatenating; histories as lists of the committed float32 records."""
+    """Item by item, concatenating; histories as lists of every committed float32 record."""
 
     def __init__(self, spec: ObsSpec):
         self.spec = spec
@@ -46,22 +56,32 @@ class PlainBuilder:
         self.history = {i: [] for i, it in enumerate(self.spec.items) if isinstance(it, HistoryGroup)}
         self.pending = {}
 
+    def _window(self, h: HistoryGroup, i: int, parts: list) -> list:
+        """The group's records as its options define them, from the full list of past records."""
+        parts = [p.astype(np.float32) for p in parts]
+        record = np.concatenate(parts)
+        committed = self.history[i]
+        kept = h.length - 1 if h.include_current else h.length
+        past = committed[-kept:] if kept else []
+        first = committed[0] if committed else record
+        pad = np.zeros_like(record) if h.fill == "zeros" else first
+        window = [pad] * (kept - len(past)) + past + ([record] if h.include_current else [])
+        if h.order == "newest_first":
+            window = window[::-1]
+        self.pending[i] = record
+        if h.layout == "step":
+            return window
+        bounds = np.cumsum([0] + [p.size for p in parts])
+        return [w[a:b] for a, b in zip(bounds[:-1], bounds[1:]) for w in window]
+
     def build(self, ctx):
-        parts, self.pending = [], {}
+        out, self.pending = [], {}
         for i, item in enumerate(self.spec.items):
-            if isinstance(item, TermSpec):
-                ref = TERMS[item.term].kind == "reference"
-                parts.append(_value(item, ctx, (0,) if ref else None).ravel())
-            elif isinstance(item, ReferenceGroup):
-                offs = tuple(item.offsets)
-                values = [_value(t, ctx, offs).reshape(len(offs), -1) for t in item.terms]
-                parts.append(np.concatenate(values, axis=1).ravel())
+            if isinstance(item, HistoryGroup):
+                out.extend(self._window(item, i, [_item_value(it, ctx) for it in item.terms]))
             else:
-                record = np.concatenate([_value(t, ctx, None).ravel() for t in item.terms]).astype(np.float32)
-                past = self.history[i][-item.length :]
-                parts.extend([np.zeros_like(record)] * (item.length - len(past)) + past)
-                self.pending[i] = record
-        return np.concatenate(parts).astype(np.float32)
+                out.append(_item_value(item, ctx))
+        return np.concatenate(out).astype(np.float32)
 
     def commit(self):
         for i, record in self.pending.items():
@@ -80,10 +100,37 @@ class PoseReference(LibReference):
 # --- random specs and states ----------------------------------------------------------------------
 
 
+BODIES = ("torso_link", "pelvis", "left_ankle_roll_link")
+JOINT_NAMES = tuple(f"joint_{i}" for i in range(NJ))
+
+
+def _random_params(rng, name: str) -> dict:
+    """Params a term needs, and now and then the optional ones."""
+    t = TERMS[name]
+    p = {}
+    if "bodies" in t.params:
+        p["bodies"] = [BODIES[i] for i in rng.choice(3, size=rng.integers(1, 4), replace=False)]
+    if "zero" in t.params and rng.uniform() < 0.5:
+        p["zero"] = [0, 4, 5]
+    if "joints" in t.params and rng.uniform() < 0.3:
+        p["joints"] = [JOINT_NAMES[i] for i in rng.choice(NJ, size=8, replace=False)]
+        p.pop("zero", None)
+    for key in ("body", "anchor"):
+        if key in t.params and rng.uniform() < 0.3:
+            p[key] = BODIES[rng.integers(3)]
+    if "frame" in t.params and rng.uniform() < 0.4:
+        p["frame"] = ["body", "heading"][rng.integers(2)]
+    for key in ("unique", "aligned"):
+        if key in t.params and rng.uniform() < 0.5:
+            p[key] = True
+    return p
+
+
 def _random_term(rng, kind: str) -> TermSpec:
     names = [n for n, t in TERMS.items() if t.kind == kind]
     name = names[rng.integers(len(names))]
-    full = TERMS[name].dim(NJ, NJ)
+    params = _random_params(rng, name)
+    full = TERMS[name].dim(NJ, NJ, params)
     components = None
     if rng.uniform() < 0.4:
         components = sorted(rng.choice(full, size=rng.integers(1, full + 1), replace=False).tolist())
@@ -93,8 +140,26 @@ def _random_term(rng, kind: str) -> TermSpec:
     scale = [1.0, 0.05, -2.5][rng.integers(3)]
     if rng.uniform() < 0.3:
         scale = rng.uniform(-3, 3, size=size).round(3).tolist()
-    params = {"zero": [0, 4, 5]} if name == "joint_vel" and rng.uniform() < 0.5 else {}
-    return TermSpec(name, scale, components, params)
+    clip = [-0.5, 0.7] if rng.uniform() < 0.2 else None
+    return TermSpec(name, scale, components, params, clip)
+
+
+def _random_group(rng) -> ReferenceGroup:
+    offsets = sorted(rng.choice(60, size=rng.integers(1, 8), replace=False).tolist())
+    if rng.uniform() < 0.3:
+        offsets = offsets[::-1] + offsets[:1]  # unsorted, a repeat
+    return ReferenceGroup(offsets, [_random_term(rng, "reference") for _ in range(rng.integers(1, 5))])
+
+
+def _random_history(rng, shared: list[TermSpec]) -> HistoryGroup:
+    items = [shared[rng.integers(len(shared))] for _ in range(rng.integers(1, 3))]
+    items += [_random_term(rng, ["robot", "reference"][rng.integers(2)]) for _ in range(rng.integers(0, 3))]
+    if rng.uniform() < 0.3:
+        items.insert(rng.integers(len(items) + 1), _random_group(rng))
+    pick = lambda options: options[rng.integers(len(options))]  # noqa: E731
+    return HistoryGroup(int(rng.integers(1, 5)), items, layout=pick(["step", "term"]),
+                        include_current=bool(rng.integers(2)), fill=pick(["zeros", "first"]),
+                        order=pick(["oldest_first", "newest_first"]))  # fmt: skip
 
 
 def _random_spec(rng) -> ObsSpec:
@@ -109,15 +174,9 @@ def _random_spec(rng) -> ObsSpec:
         elif r < 0.6:
             items.append(_random_term(rng, "reference"))
         elif r < 0.8:
-            offsets = sorted(rng.choice(60, size=rng.integers(1, 8), replace=False).tolist())
-            if rng.uniform() < 0.3:
-                offsets = offsets[::-1] + offsets[:1]  # unsorted, a repeat
-            terms = [_random_term(rng, "reference") for _ in range(rng.integers(1, 5))]
-            items.append(ReferenceGroup(offsets, terms))
+            items.append(_random_group(rng))
         else:
-            terms = [shared[rng.integers(len(shared))] for _ in range(rng.integers(1, 3))]
-            terms += [_random_term(rng, "robot") for _ in range(rng.integers(0, 3))]
-            items.append(HistoryGroup(int(rng.integers(1, 5)), terms))
+            items.append(_random_history(rng, shared))
     return ObsSpec("random", items)
 
 
@@ -132,8 +191,9 @@ def _context(rng, step: int, reference) -> ObsContext:
         default_pos=rng.normal(size=NJ), imu_quat=_unit(rng), imu_gyro=rng.normal(size=3),
         imu_lin_vel=rng.normal(size=3), last_action=rng.normal(size=NJ).astype(np.float32),
         root_pos=rng.normal(size=3), root_quat=_unit(rng), root_lin_vel=rng.normal(size=3),
-        body_pose={"torso_link": (rng.normal(size=3), _unit(rng))}, key_body_pos=rng.normal(size=(9, 3)),
-        reference=reference, motion_time=None if step % 3 else 0.37 * step,
+        body_pose={b: (rng.normal(size=3), _unit(rng)) for b in BODIES}, key_body_pos=rng.normal(size=(9, 3)),
+        reference=reference, motion_time=None if step % 3 else 0.37 * step, joint_names=JOINT_NAMES,
+        ref_joint_index=None if step % 2 else np.arange(NJ)[::-1].copy(),
     )  # fmt: skip
 
 

@@ -15,6 +15,7 @@ try:  # Python 3.11+
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from gmt_play.policy.control import check_config
 from gmt_play.robot.presets import get_preset
 
 
@@ -35,6 +36,13 @@ class PolicyConfig:
     preset: str | None = None  # model preset (armature, solver, contacts) for the built-in robot
     gating_output: str | None = None
     clip_target_to_range: bool = False  # mjlab clips targets to the joint range; GMT does not
+    # Fields for other trainers' conventions (gmt_play/policy/control.py):
+    control: str = "position"  # "position": PD on the command as a target; "torque": the command is the torque
+    obs_joint_names: list[str] | None = None  # joint order of the observation's joint terms (None: joint_names)
+    action_joint_names: list[str] | None = None  # joint order of the policy's outputs (None: joint_names)
+    action_offset: str | list[float] | None = None  # "default" | "zero" | per joint; None: by `control`
+    target_clip: list | dict | None = None  # per-joint [lo, hi] on the command (Isaac Lab's action clip)
+    obs_normalizer: dict | None = None  # mean + std (or var), eps, clip; or file = an .npz of them
     spec_inline: dict | None = None
     name: str = ""
     extra: dict = field(default_factory=dict)
@@ -93,13 +101,8 @@ def config_from_dict(d: dict, source: str) -> PolicyConfig:
     if unknown:
         raise ValueError(f"{source}: unknown fields {unknown}; known: {sorted(known)}")
     cfg = PolicyConfig(**merged)
-    n = len(cfg.joint_names)
-    for key in ("default_pos", "kp", "kd", "torque_limit", "action_scale"):
-        value = getattr(cfg, key)
-        if isinstance(value, (int, float)):
-            setattr(cfg, key, [float(value)] * n)
-        elif len(value) != n:
-            raise ValueError(f"{source}: field '{key}': expected {n} values (one per joint), got {len(value)}")
+    # Joint orders and per-joint values (a number, a list, or {name or regex: value}), by field name.
+    check_config(cfg, source)
     if cfg.physics_dt <= 0 or cfg.decimation < 1:
         raise ValueError(f"{source}: physics_dt must be > 0 and decimation >= 1")
     return cfg
@@ -120,6 +123,9 @@ def load_config(name_or_path: str) -> PolicyConfig:
         candidate = path.parent / d["spec"]
         if candidate.exists():
             d["spec"] = str(candidate)
+    norm = d.get("obs_normalizer")
+    if isinstance(norm, dict) and isinstance(norm.get("file"), str) and not Path(norm["file"]).is_absolute():
+        d["obs_normalizer"] = {**norm, "file": str(path.parent / norm["file"])}  # next to the config
     return config_from_dict(d, str(path))
 
 

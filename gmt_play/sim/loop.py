@@ -3,7 +3,12 @@ at its control rate, observations from a spec, and termination with a stated rea
 
 PD: with MuJoCo position actuators (the built-in model) the law torque = kp(target - q) - kd·qdot,
 clipped to the torque limit, is evaluated by MuJoCo itself at every physics step; for models with
-plain motors (e.g. GMT's g1.xml) the same law is computed here before every mj_step.
+plain motors (e.g. GMT's g1.xml) the same law is computed here before every mj_step. With
+`control = "torque"` the policy's command is the joint torque, held over the control period.
+
+Joint orders: PD gains, targets and the records follow the config's `joint_names`; the observation
+reads joints in `obs_joint_names` order and the policy writes `action_joint_names` order (both
+default to joint_names); the reference is in the robot's joint order.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from gmt_play.metrics import failure_reason, local_key_bodies
 from gmt_play.motion.kinematics import lowest_geom_z
 from gmt_play.obs.context import ObsContext, Reference
 from gmt_play.obs.spec import ObsBuilder
+from gmt_play.policy.control import action_map, load_normalizer
 from gmt_play.policy.load import LoadedPolicy
 from gmt_play.robot.mjcf import ModelOptions
 from gmt_play.robot.robot import Robot, load_robot
@@ -39,7 +45,7 @@ class StepRecord:
     obs: np.ndarray
     action: np.ndarray
     gating: np.ndarray | None
-    ref_dof_pos: np.ndarray
+    ref_dof_pos: np.ndarray  # joint_names order, like qpos[qadr]
     ref_root_pos: np.ndarray
     ref_root_quat: np.ndarray
     ref_lin_vel: np.ndarray
@@ -51,6 +57,7 @@ class StepRecord:
     torque: np.ndarray  # applied joint torque at the end of the control period
     foot_speed: np.ndarray  # (2,) horizontal speed of each foot
     foot_contact: np.ndarray  # (2,) bool
+    target: np.ndarray | None = None  # the command sent, joint_names order: PD target (or torque, control = "torque")
 
 
 @dataclass
@@ -90,9 +97,13 @@ class Simulator:
         self.model.opt.timestep = cfg.physics_dt
         self.data = mujoco.MjData(self.model)
         names = list(cfg.joint_names)
-        missing = [n for n in names if n not in robot.joint_names]
-        if missing:
-            raise ValueError(f"policy joints {missing} are not in the robot ({robot.source})")
+        obs_names = list(cfg.obs_joint_names or names)
+        act_names = list(cfg.action_joint_names or names)
+        for field_name, listed in (("joint_names", names), ("obs_joint_names", obs_names),
+                                   ("action_joint_names", act_names)):  # fmt: skip
+            missing = [n for n in listed if n not in robot.joint_names]
+            if missing:
+                raise ValueError(f"{field_name}: {missing[0]!r} is not a joint of the robot ({robot.source})")
         idx = [robot.joint_names.index(n) for n in names]
         self.qadr = robot.qpos_adr[idx]
         self.vadr = robot.dof_adr[idx]
@@ -102,7 +113,23 @@ class Simulator:
         self.kd = np.asarray(cfg.kd, dtype=np.float64)
         self.tau_max = np.asarray(cfg.torque_limit, dtype=np.float64)
         self.scale = np.asarray(cfg.action_scale, dtype=np.float64)
-        self.builder = ObsBuilder(loaded.spec, len(names), len(names))
+        self.actions = action_map(cfg)
+        self.torque_control = cfg.control == "torque"
+        # The observation's joints, in its order; the reference (robot order) columns they read.
+        oidx = [robot.joint_names.index(n) for n in obs_names]
+        self.obs_joint_names = tuple(obs_names)
+        self._obs_qadr, self._obs_vadr = robot.qpos_adr[oidx], robot.dof_adr[oidx]
+        self._obs_default = self.default[[names.index(n) for n in obs_names]]
+        self._ref_joint_index = None if oidx == list(range(robot.nj)) else np.array(oidx, dtype=np.intp)
+        self._ref_qadr, self._ref_vadr, self._ref_range = robot.qpos_adr, robot.dof_adr, robot.joint_ranges
+        # The reference's columns for joint_names (the records' order), None when it is the robot's.
+        self._ref_record_cols = None if idx == list(range(robot.nj)) else np.array(idx, dtype=np.intp)
+        self.builder = ObsBuilder(loaded.spec, len(obs_names), len(act_names))
+        self.normalizer = (
+            None
+            if cfg.obs_normalizer is None
+            else load_normalizer(cfg.obs_normalizer, self.builder.size, cfg.name or "policy config")
+        )
         self.imu = ImuReader(self.model)
         self.actuator_ids, self.position_mode = self._actuators(names)
         self._apply_randomisation()
@@ -113,10 +140,15 @@ class Simulator:
         self._pelvis = self.model.body("pelvis").id
         self._feet = np.array([self.model.body(b).id for b in ("left_ankle_roll_link", "right_ankle_roll_link")])
         self._collision_geoms = np.nonzero((self.model.geom_bodyid > 0) & (self.model.geom_contype > 0))[0]
-        self._anchor_bodies = sorted(
-            {t.params.get("body", "torso_link") for t in _all_terms(loaded.spec) if t.term.startswith("motion_anchor")}
-        )
-        self._anchor_ids = [(b, self.model.body(b).id) for b in self._anchor_bodies]
+        # Robot bodies the observation reads (anchors, named bodies), gathered once per step.
+        self._body_names = list(self.builder.robot_bodies)
+        ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in self._body_names]
+        unknown = [b for b, i in zip(self._body_names, ids) if i < 0]
+        if unknown:
+            raise ValueError(
+                f"observation spec {loaded.spec.name!r}: the robot ({robot.source}) has no body {unknown[0]!r}"
+            )
+        self._body_ids = np.array(ids, dtype=np.intp)
         self._foot_ids = [int(b) for b in self._feet]
         self._foot_vel = np.zeros((len(self._foot_ids), 6))  # scratch for mj_objectVelocity
         self._rng = np.random.default_rng(self.options.seed)
@@ -140,7 +172,14 @@ class Simulator:
     def _apply_randomisation(self) -> None:
         m, o = self.model, self.options
         s = o.motor_strength
-        if self.position_mode:
+        if self.torque_control:
+            # The command is the torque: force = ctrl, the actuator's PD terms (if any) zeroed.
+            m.actuator_gainprm[self.actuator_ids, 0] = 1.0
+            m.actuator_biasprm[self.actuator_ids, :3] = 0.0
+            m.actuator_ctrlrange[self.actuator_ids] = np.stack([-self.tau_max, self.tau_max], axis=1)
+            m.actuator_ctrllimited[self.actuator_ids] = 1
+            m.actuator_forcelimited[self.actuator_ids] = 0
+        elif self.position_mode:
             # MuJoCo position actuator: force = kp*ctrl - kp*q - kd*qdot, clipped to forcerange.
             m.actuator_gainprm[self.actuator_ids, 0] = self.kp * s
             m.actuator_biasprm[self.actuator_ids, 1] = -self.kp * s
@@ -163,10 +202,11 @@ class Simulator:
         s = self.reference.state(np.array([self.start_time]))
         d.qpos[:3] = s.root_pos[0]
         d.qpos[3:7] = quat.normalize(s.root_quat_wxyz[0])
-        d.qpos[self.qadr] = np.clip(s.joint_pos[0], self.jrange[:, 0], self.jrange[:, 1])
+        # The reference is in the robot's joint order.
+        d.qpos[self._ref_qadr] = np.clip(s.joint_pos[0], self._ref_range[:, 0], self._ref_range[:, 1])
         d.qvel[:3] = s.root_lin_vel[0]
         d.qvel[3:6] = quat.rotate_inv(d.qpos[3:7], s.root_ang_vel[0])  # free joint: body-frame rates
-        d.qvel[self.vadr] = s.joint_vel[0]
+        d.qvel[self._ref_vadr] = s.joint_vel[0]
         mujoco.mj_kinematics(m, d)
         if self.options.adjust_height:
             low = lowest_geom_z(m, d, self._collision_geoms)
@@ -174,10 +214,11 @@ class Simulator:
                 d.qpos[2] -= low
         mujoco.mj_forward(m, d)
         self.step_count = 0
-        self.last_action = np.zeros(len(self.qadr), dtype=np.float32)
+        self.last_action = np.zeros(self.builder.na, dtype=np.float32)
         self.builder.reset()
         self._pending = deque()
-        self._target = d.qpos[self.qadr].copy()
+        # What the actuators get until a (delayed) first command arrives: hold the pose, or no torque.
+        self._target = np.zeros(len(self.qadr)) if self.torque_control else d.qpos[self.qadr].copy()
         self._bad_qacc = int(d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
         self._next_random_push = self.options.random_push_interval or np.inf
         self.last_record: StepRecord | None = None
@@ -192,14 +233,17 @@ class Simulator:
     def context(self) -> ObsContext:
         d = self.data
         q_imu, gyro, vel = self.imu.read(d)
-        poses = {b: (d.xpos[i].copy(), d.xquat[i].copy()) for b, i in self._anchor_ids}
+        poses = {}
+        if self._body_names:
+            pos, rot = d.xpos[self._body_ids], d.xquat[self._body_ids]  # one gather each (copies)
+            poses = {b: (pos[k], rot[k]) for k, b in enumerate(self._body_names)}
         ctx = ObsContext(
             step=self.step_count,
             control_dt=self.control_dt,
             motion_time=self.motion_time,
-            joint_pos=d.qpos[self.qadr],  # indexing with an index array copies
-            joint_vel=d.qvel[self.vadr],
-            default_pos=self.default,
+            joint_pos=d.qpos[self._obs_qadr],  # indexing with an index array copies
+            joint_vel=d.qvel[self._obs_vadr],
+            default_pos=self._obs_default,
             imu_quat=q_imu,
             imu_gyro=gyro,
             imu_lin_vel=vel,
@@ -210,6 +254,8 @@ class Simulator:
             body_pose=poses,
             key_body_pos=self.robot.key_body_positions(d),
             reference=self.reference,
+            joint_names=self.obs_joint_names,
+            ref_joint_index=self._ref_joint_index,
         )
         # One reference query for the observation's offsets and the step record's present (0,).
         ctx.prefetch([*self.builder.reference_offsets, (0,)])
@@ -221,19 +267,26 @@ class Simulator:
         ctx = self.context()
         qpos, qvel = d.qpos.copy(), d.qvel.copy()
         obs = self.builder.build(ctx)
-        out = self.loaded.policy(obs, time_step=int(round(ctx.time / self.control_dt)))
+        policy_input = obs if self.normalizer is None else self.normalizer(obs)
+        out = self.loaded.policy(policy_input, time_step=int(round(ctx.time / self.control_dt)))
         self.builder.commit()
         action = np.asarray(out.actions, dtype=np.float32)
         self.last_action = action
-        clip = self.cfg.action_clip
-        a = _clip(action, -clip, clip) if clip else action
-        target = self.default + self.scale * a
+        target = self.actions(action)  # joint_names order: PD target, or torque
         if override_target is not None:
             target = override_target(target)
         if self.cfg.clip_target_to_range:
             target = _clip(target, self.jrange[:, 0], self.jrange[:, 1])
         ref = ctx.ref_state((0,))
-        if self.position_mode and self._delay == 0:
+        if self.torque_control:
+            tau = _clip(target * self.options.motor_strength, -self.tau_max, self.tau_max)
+            if self._delay == 0:
+                d.ctrl[self.actuator_ids] = tau
+                mujoco.mj_step(m, d, nstep=self.cfg.decimation)
+                torque = d.actuator_force[self.actuator_ids]
+            else:
+                torque = self._physics_steps(tau)
+        elif self.position_mode and self._delay == 0:
             # Fast path: MuJoCo evaluates the PD law itself at every physics step.
             d.ctrl[self.actuator_ids] = target
             mujoco.mj_step(m, d, nstep=self.cfg.decimation)
@@ -258,7 +311,10 @@ class Simulator:
             action=action,
             gating=None if out.gating is None else np.asarray(out.gating),
             # Copies: a view would keep the whole (prefetched, many-offset) reference query alive.
-            ref_dof_pos=np.array(ref.joint_pos[0], dtype=np.float64),
+            ref_dof_pos=np.array(
+                ref.joint_pos[0] if self._ref_record_cols is None else ref.joint_pos[0][self._ref_record_cols],
+                dtype=np.float64,
+            ),
             ref_root_pos=np.array(ref.root_pos[0], dtype=np.float64),
             ref_root_quat=np.array(ref.root_quat_wxyz[0], dtype=np.float64),
             ref_lin_vel=np.array(ref.root_lin_vel[0], dtype=np.float64),
@@ -271,18 +327,20 @@ class Simulator:
             torque=torque,
             foot_speed=_row_norms(foot_vel[:, 3:5]),
             foot_contact=foot_z < 0.06,  # ankle-roll origin sits ~4 cm above the sole
+            target=target,
         )
         self.last_record = rec
         return rec
 
     def _physics_steps(self, target: np.ndarray) -> np.ndarray:
-        """Physics steps one at a time: action delay and/or PD computed here for motor actuators."""
+        """Physics steps one at a time: action delay and/or PD computed here for motor actuators.
+        `target` is the PD target, or with torque control the (limited) torque itself."""
         m, d = self.model, self.data
         for _ in range(self.cfg.decimation):
             self._pending.append(target)
             applied = self._pending.popleft() if len(self._pending) > self._delay else self._target
             self._target = applied
-            if self.position_mode:
+            if self.position_mode or self.torque_control:
                 d.ctrl[self.actuator_ids] = applied
             else:
                 tau = self.kp * (applied - d.qpos[self.qadr]) - self.kd * d.qvel[self.vadr]
@@ -364,11 +422,3 @@ def _world_yaw_rate(q: np.ndarray, body_rate: np.ndarray) -> float:
     v0, v1, v2 = body_rate.tolist()
     t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)  # t = 2 u x v
     return v2 + w * t2 + (x * t1 - y * t0)  # v + w t + u x t
-
-
-def _all_terms(spec):
-    for it in spec.items:
-        if hasattr(it, "terms"):
-            yield from it.terms
-        else:
-            yield it
