@@ -196,3 +196,24 @@ def test_a_policy_that_cannot_run_leaves_the_running_one_and_its_gating(tmp_path
         assert not PATHLIKE.search(r.json()["detail"]), r.json()
         after = c.get(f"/api/sessions/{st['id']}").json()
         assert after["policy"]["id"] == st["policy"]["id"] and after["gating_message"] is None
+
+
+def test_a_policy_folder_with_its_config_is_listed_with_spec_and_config(tmp_path):
+    """A trainer's export folder (one ONNX file and its policy config) dropped into the policies folder."""
+    import shutil
+
+    from server_helpers import gating_policy
+
+    policies = tmp_path / "policies"
+    made = gating_policy(tmp_path / "made", name="exported")
+    folder = policies / "my_tracker"
+    folder.mkdir(parents=True)
+    shutil.copy(made, folder / "policy.onnx")
+    (folder / "policy.toml").write_text('base = "gmt"\nname = "my-tracker"\ngating_output = "gating"\n')
+    (policies / "two_files").mkdir()  # ambiguous: two policy files, not listed
+    shutil.copy(made, policies / "two_files" / "a.onnx")
+    shutil.copy(made, policies / "two_files" / "b.onnx")
+    catalog = Catalog(policies, [], tmp_path / "data")
+    listed = {p.name: p.public() for p in catalog.list_policies(None)}
+    assert set(listed) == {"my_tracker"}, (listed, catalog.skipped)
+    assert listed["my_tracker"]["spec"] == "gmt-official" and listed["my_tracker"]["config_name"] == "policy.toml"

@@ -14,7 +14,7 @@
  *   page       #banner (no-policy message), #fatal (e.g. "all sessions are in use"), #session-info,
  *              #session-id (full id in its title), #mode, #ws-state
  *   layout     #topbar, #layout, #controls (left), #view-wrap (middle), #plots (right), #view-overlay
- *   policy     #policy-select, #policy-upload-box (details), #policy-file, #policy-config, #policy-extra,
+ *   policy     #policy-select, #policy-info (spec and config it runs with), #policy-upload-box (details), #policy-file, #policy-config, #policy-extra,
  *              #policy-upload (button), #policy-status
  *   motion     #motion-search, #motion-category, #motion-select, #motion-description, #motion-quality
  *              (retarget report of a human-motion upload), #motion-upload (file input: uploads on
@@ -332,6 +332,10 @@ function applyState(st, initial = false) {
   rrd.classList.toggle("disabled", st.mode !== "sim");
   rrd.title = st.mode === "sim" ? "rerun recording of the last 60 s" : "simulated sessions only";
   $("queue-server").textContent = st.queue.length ? st.queue.map(motionName).join(" → ") : "empty";
+  const p = st.policy;
+  $("policy-info").textContent = p
+    ? `runs with spec ${p.spec} · config ${p.config_name} · ${p.robot_variant}${p.description ? ` — ${p.description}` : ""}`
+    : "";
   updateBanner();
   if (st.status !== app.summaryStatus || Date.now() - (app.summaryAt || 0) > 5000) {
     app.summaryStatus = st.status;

@@ -98,7 +98,30 @@ class PolicyEntry:
         d = asdict(self)
         for k in ("path", "owner", "config"):
             d.pop(k)
+        # Which config it runs with, by file name only (the page shows it; paths stay on the server).
+        d["config_name"] = Path(self.config).name if self.config else "from the file's metadata"
         return d
+
+
+def policy_files(folder: Path) -> list[tuple[Path, str | None, str | None]]:
+    """(policy file, config, name) for every policy in `folder`: its own files (a config beside one
+    is found by its stem when the policy loads) and its sub-folders that hold exactly one policy file,
+    with a policy config (.toml / .json) beside it when there is one — a trainer's export folder
+    dropped in as it is. A sub-folder is listed under its own name."""
+    out: list[tuple[Path, str | None, str | None]] = []
+    for p in sorted(folder.iterdir()):
+        if p.is_file() and p.suffix in POLICY_EXTS:
+            out.append((p, None, None))
+        elif p.is_dir() and not p.name.startswith("."):
+            files = [f for f in sorted(p.iterdir()) if f.is_file()]
+            policies = [f for f in files if f.suffix in POLICY_EXTS]
+            if len(policies) != 1:
+                continue
+            configs = [f for f in files if f.suffix in CONFIG_EXTS]
+            same_stem = [f for f in configs if f.stem == policies[0].stem]
+            config = (same_stem or configs)[0] if len(same_stem) == 1 or len(configs) == 1 else None
+            out.append((policies[0], None if config is None else str(config), p.name))
+    return out
 
 
 def retarget_summary(motion: Motion) -> dict:
@@ -321,12 +344,11 @@ class Catalog:
                     self._add_motion(Path(e.path), e.name, e.category or folder.name, source, e.fps)
             self.policies = {k: v for k, v in self.policies.items() if v.source == "uploaded"}
             if self.policies_dir.exists():
-                for p in sorted(self.policies_dir.iterdir()):
-                    if p.suffix in POLICY_EXTS:
-                        try:
-                            self._add_policy(p, "shipped", owner=None)
-                        except (ValueError, OSError, KeyError) as err:  # one broken file never stops the server
-                            self.skipped.append(Skipped("policy", str(p), str(err)))
+                for p, config, name in policy_files(self.policies_dir):
+                    try:
+                        self._add_policy(p, "shipped", owner=None, config=config, name=name)
+                    except (ValueError, OSError, KeyError) as err:  # one broken file never stops the server
+                        self.skipped.append(Skipped("policy", str(p), str(err)))
 
     def remove_orphaned_uploads(self) -> list[str]:
         """Delete upload folders of sessions that no longer exist (a server that crashed left them):
