@@ -93,7 +93,7 @@ def test_student_loss_falls_and_export_parity(trained, tmp_path):
 
 
 def test_critic_reads_the_window_latent_unless_switched_off():
-    """The issue's "critic on the same input": by default the critic's value moves with the future
+    """The critic reads the actor's input: by default the critic's value moves with the future
     window; `critic_window = false` (the default run's setting) makes it blind to the window."""
     from gmt_train.models import FRAME, Critic
     from gmt_train.run_config import load_run_config
@@ -163,8 +163,8 @@ def test_ablation_table_shows_clips_completed_and_where_each_variant_fell():
     assert "| squat | 100% (0.120 rad) | 67% (0.120 rad) |" in text
 
 
-def test_plain_ppo_variant_is_the_issue_baseline():
-    """baseline8.toml: plain_ppo drops all three parts and takes the issue's MLP 256-128; full keeps them."""
+def test_plain_ppo_variant_is_the_mlp_baseline():
+    """baseline8.toml: plain_ppo drops all three parts and takes an MLP 256-128; full keeps them."""
     from gmt_train.ablate import variants
     from gmt_train.run_config import load_run_config
 
@@ -379,7 +379,7 @@ def test_resume_splits_a_one_group_optimizer_into_actor_and_critic():
 
     mc = ModelConfig(base_dim=10, window=0, hidden=(16,), critic_hidden=(16,))
     model = ActorCritic(mc, mc)
-    old = torch.optim.Adam(model.parameters(), lr=1e-3)  # the optimizer before session 5
+    old = torch.optim.Adam(model.parameters(), lr=1e-3)  # one group over actor and critic (rsl-rl's)
     model.value(torch.randn(4, mc.obs_dim)).sum().backward()
     model.actor(torch.randn(4, mc.obs_dim))[0].sum().backward()
     old.step()
@@ -410,7 +410,7 @@ def test_a_resumed_student_takes_the_configs_step_size(trained, tmp_path):
 
 
 def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
-    """A sitting cut off between checkpoints leaves CSV rows for lost iterations; the resumed run
+    """A run stopped between checkpoints leaves CSV rows for lost iterations; the resumed run
     must not repeat those sample counts (run summaries sum the iteration times)."""
     import csv
 

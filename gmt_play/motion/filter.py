@@ -7,7 +7,7 @@ the reference set (GMT's 4 pickles, 50 g1-moves dances/karate) pass, their worst
 |roll| 1.00 rad, |pitch| 0.90 rad, pelvis 0.52-1.04 m, root speed 4.8 m/s.
 
   max_abs_roll 1.2 rad, max_abs_pitch 1.2 rad  (~69 deg: lying, crawling, cartwheels, flips)
-  min_root_height 0.35 m    (just above the 0.3 m "fallen" line: sitting or lying on the floor)
+  min_root_height 0.35 m    (just above the 0.3 m "fallen" line: seated or lying on the floor)
   max_root_height 1.1 m     (0.3 m above standing: jumping, or data standing on furniture/stairs)
   max_rise 0.3 m            (jump: root more than this above the clip's median height)
   max_root_speed 10 m/s     (frame-to-frame root motion faster than a sprint: a glitch or a cut)

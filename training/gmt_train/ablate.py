@@ -2,8 +2,8 @@
 
 Variants (configuration only, no code forks): full (MoE + Adaptive Sampling + next frame and 2 s
 window), w/o MoE, w/o Adaptive Sampling, w/o both, next frame only, 2 s window without the next
-frame, and the plain-PPO baseline the issue calibrates against (MLP, uniform sampling, next frame
-only). Each teacher is trained for `--samples` from the same seed on the same data, then evaluated
+frame, and the plain-PPO baseline (MLP, uniform sampling, next frame only; the single-clip
+calibration's setting). Each teacher is trained for `--samples` from the same seed on the same data, then evaluated
 on every training clip from its first frame with the runtime's metrics.
 """
 
@@ -52,8 +52,8 @@ def run(base: RunConfig, samples: int, only: list[str] | None = None, rollouts: 
             continue
         cfg = replace(cfg, name=f"{base.name}_ablate_{name}", total_samples=samples, eval_every=0)
         print(f"== ablation variant {name}: {samples / 1e6:.2f}M samples -> {cfg.run_dir}", flush=True)
-        out = train_teacher(cfg, resume=True)  # resumes a variant cut short in an earlier sitting
-        # Iteration time summed over every sitting of this variant, not just this call's.
+        out = train_teacher(cfg, resume=True)  # resumes a variant whose checkpoint is short of `samples`
+        # Iteration time summed over every invocation that trained this variant, not just this one.
         wall = run_summary(cfg.run_dir / "progress.csv")["wall_s"]
         model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()  # evaluate() feeds CPU tensors
         train, _ = split_data(cfg)

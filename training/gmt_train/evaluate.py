@@ -18,8 +18,7 @@ def evaluate(policy_fn, motions, env_cfg: EnvConfig, group: str, seconds: float 
              seed: int = 0) -> dict:  # fmt: skip
     """Run each clip from its start; policy_fn(obs_group_tensor) -> action means. Returns runtime metrics.
 
-    rollouts=1: one clean rollout per clip (no start noise), the issue's "completed from the first
-    frame". rollouts=K>1: K rollouts per clip from starts perturbed by the training env's
+    rollouts=1: one clean rollout per clip (no start noise): "completed from the first frame". rollouts=K>1: K rollouts per clip from starts perturbed by the training env's
     reference-state-init noise (joints, root x-y; `seed`), because one rollout per clip makes
     completion a coarse number (a 1 M-sample continuation of one run moved walk_stand from 41 % to
     100 % and J_Dance18_TikTok from 100 % to 42 %). Per clip, completion and success are then means

@@ -87,7 +87,7 @@ class PPO:
         critic["lr"] = self.cfg.critic_lr if self.cfg.critic_lr is not None else lr
 
     def load_optimizer(self, state: dict, lr: float) -> None:
-        """Restore the optimizer; a checkpoint from before the actor/critic split (one group over
+        """Restore the optimizer; a checkpoint with one parameter group (rsl-rl's single optimizer over
         actor then critic parameters, in the same order) is split into the two groups."""
         state = dict(state)
         if len(state["param_groups"]) == 1:

@@ -26,14 +26,15 @@ class NetConfig:
     critic_hidden: tuple[int, ...] = (256, 128)
     latent: int = 128
     conv_channels: int = 32
-    # The issue's "critic on the same input": the critic has its own encoder over the window.
-    # Runs started before this option existed (the default run) set it false to keep resuming.
+    # The critic reads the same input as the actor, with its own encoder over the window. False for
+    # checkpoints made without a critic encoder (the default run), so that they resume.
     critic_window: bool = True
     # The actor's mean = the reference's next joint positions as an action + a learned correction
-    # (models.ModelConfig.ref_skip). Off for runs begun before it existed.
+    # (models.ModelConfig.ref_skip). Off by default; a checkpoint resumes only with the setting it
+    # was trained with (the actor's output means something else).
     ref_skip: bool = False
-    # The width of `gmt-train ablate`'s plain-PPO actor (empty: `hidden`), so the baseline can be the
-    # issue's MLP 256-128 while the experts stay 128-64.
+    # The width of `gmt-train ablate`'s plain-PPO actor (empty: `hidden`), so the baseline can be an
+    # MLP 256-128 while the experts stay 128-64.
     plain_hidden: tuple[int, ...] = ()
 
 

@@ -103,8 +103,8 @@ class AdaptiveSampler:
     def load_state_dict(self, state: dict) -> bool:
         """Continue a saved curriculum; False (nothing changed) when it was made for other clips.
 
-        Checkpoints before the whole state was saved hold only the levels `c`: they are restored when
-        the fresh cut happens to have as many sub-clips (the cut is random, so usually it does not)."""
+        A state that holds only the levels `c` (no cut, errors or RNG) is restored when the fresh cut
+        happens to have as many sub-clips (the cut is random, so usually it does not)."""
         if "clip" not in state:
             c = np.asarray(state["c"], dtype=np.float64)
             if len(c) != self.num_subclips:

@@ -2,7 +2,7 @@
 
 One term beyond the paper's table: a joint-limit penalty (mjlab's and legged_gym's), because without
 it the policy learned to stand on a foot's edge with the ankle roll pressed past its limit — the limit
-constraint is stiffer than the ankle's PD loop (see training/runs/default/README.md)."""
+constraint is stiffer than the ankle's PD loop (docs/experiments/2026-12-13-default-teacher-run.md)."""
 
 from __future__ import annotations
 
