@@ -432,7 +432,7 @@ def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) 
     pos = data.geom_xpos[geoms]
     radius = model.geom_size[geoms, 0]
     axis_z = data.geom_xmat[geoms].reshape(-1, 3, 3)[:, 2, 2] * model.geom_size[geoms, 1]
-    capsule = model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    capsule = model.geom_type[geoms] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)  # int: an enum compare costs ~0.1 ms
     return pos[:, 2] - np.where(capsule, np.abs(axis_z), 0.0) - radius
 
 

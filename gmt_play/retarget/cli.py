@@ -63,10 +63,12 @@ def _retarget(args: argparse.Namespace) -> int:
         f"wrote {out}: {motion.num_frames} frames at {motion.fps:g} fps ({motion.joint_set}), "
         f"{q['frames_per_s']:.0f} frames/s"
     )
+    source = q["extra"]
     print(
         f"  tracking {q['position_error_mean_mm']:.1f} mm mean / {q['position_error_max_mm']:.1f} max, "
-        f"foot skating {q['foot_skating_mean_cm_s']:.2f} cm/s, penetration {q['penetration_mm']:.2f} mm, "
-        f"joint-limit hits {q['joint_limit_hits']}, self-collision frames {q['self_collision_frames']}, "
+        f"foot skating {q['foot_skating_mean_cm_s']:.2f} cm/s (source {source['source_foot_skating_cm_s']:.2f}), "
+        f"penetration {q['penetration_mm']:.2f} mm, joint-limit hits {q['joint_limit_hits']}, "
+        f"self-collision frames {q['self_collision_frames']} (source {source['source_self_collision_frames']}), "
         f"jerk {q['jerk_mean']:.0f} rad/s³"
     )
     if args.report:

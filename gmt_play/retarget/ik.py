@@ -1,32 +1,54 @@
-"""Per-frame whole-body IK on the built-in G1 for retargeting (mink + daqp).
+"""Per-frame whole-body IK on the built-in G1 for retargeting: one dense QP per iteration, daqp.
 
 Which robot point each canonical human role maps to (`ROLE_POINTS`), the canonical skeleton tree
-used for per-bone scaling (`ROLE_PARENT`), and `FrameIK`: one mink `Configuration`, one set of
-tasks and limits built once per clip, then re-targeted and solved a fixed few iterations per
-frame from the previous frame's solution (warm start).
+used for per-bone scaling (`ROLE_PARENT`), and two solvers built once per clip:
 
-Tasks, all in one weighted least-squares QP per iteration:
-  * `PointsTask`: every mapped point at once (one task, one stacked 3K x nv Jacobian): cheaper
-    than one mink `FrameTask` per body, which would also compute SE(3) logs we do not need;
-  * `OrientationTask` on the pelvis, the torso and the feet (per-axis costs in the body frame, so
+`FrameIK` follows the targets frame by frame, a fixed few iterations per frame from the previous
+frame's solution (warm start). Each iteration minimises, over the displacement dq,
+  sum_k w_k² |J_k dq + e_k|² + posture + damping
+with the tasks
+  * every mapped point (one stacked 3K-row block);
+  * the orientation of the pelvis, the torso and the feet (per-axis costs in the body frame, so
     the pelvis can be held in yaw and roll while its pitch is left to the points, and a planted
     foot held flat);
-  * mink `PostureTask` toward the GMT default pose (regulariser for what the points leave free:
-    arm twist when an arm is straight, the 29-DoF wrists).
-Limits: mink `ConfigurationLimit` (joint ranges) and `VelocityLimit` (joint speed), `FloorLimit`
-(no geom below the floor) and mink's `CollisionAvoidanceLimit` for forearms vs trunk and thighs.
+  * a posture term toward the GMT default pose (regulariser for what the points leave free: arm
+    twist when an arm is straight, the 29-DoF wrists);
+under the bounds
+  * joint ranges and joint speed, as simple bounds on dq;
+  * floor: no collision geom (the soles aside) below z = 0;
+  * self-collision: the geom pairs of `IKConfig.self_collision_pairs` kept `margin` apart.
+Floor and self-collision rows come from one `mj_collision` call on a copy of the model whose
+geom margins are the detection distance: mujoco's exact capsule distances, witness points and
+normals for every pair close enough to matter, filtered to the configured pairs. A row
+  -n · (J2 - J1) dq <= gain · (distance - margin)
+lets one iteration close at most `collision_gain` of the gap above the margin, and pushes a pair
+that is inside its margin back out (mink's `CollisionAvoidanceLimit` only stops such a pair from
+getting deeper). These rows are soft in daqp: when they cannot all hold together with the joint
+bounds (a hand wedged between thigh and floor) the QP still has a solution, the least violating.
+
+`RefineIK` is the pass after smoothing: each frame starts from the smoothed, grounded clip and
+moves as little as it can (a configuration task toward it) while the sole points and feet follow
+their targets (locked where planted, lifted where they would slide, the clip's own elsewhere)
+and the same floor and self-collision bounds hold.
+
+Both assemble H and c directly from mujoco's data (Jacobians of many points at once from
+`cdof`, `BodyJacobians`) and call daqp without a modelling layer, and by default linearise once
+per frame (`IKConfig.linearize_per_frame`): each numpy call costs microseconds, so the number of
+calls per iteration is what sets the speed.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import mink
+import daqp
 import mujoco
 import numpy as np
 
 from gmt_play.motion.synth import SOLE_DEPTH
+from gmt_play.retarget.collision import CollisionPairs, default_collision_pairs, robot_pairs
 from gmt_play.robot.presets import get_preset
 from gmt_play.robot.robot import Robot
 
@@ -178,101 +200,35 @@ class IKConfig:
     damping: float = 1e-3  # Levenberg-Marquardt term on every DoF (floating base included)
     iterations: int = 3  # per frame, warm-started from the previous frame
     first_frame_iterations: int = 80  # from the default pose
+    # Task Jacobians and floor / self-collision rows from a frame's first iteration only, not
+    # every iteration (`FrameIK.solve`): about a quarter less time, the same clips to a fraction of a mm.
+    linearize_per_frame: bool = True
     max_joint_speed: float = 20.0  # rad/s, a guard against IK flips (not a motor model)
-    avoid_self_collision: bool = True  # forearms / hands vs pelvis, torso, thighs (`arm_collision_limit`)
-    collision_margin: float = 0.005  # m kept between those geoms
-    collision_detection: float = 0.03  # m: pairs closer than this are constrained
-    collision_gain: float = 0.85
-    nominal_fps: float = 50.0  # the frame rate the collision gain is scaled for
-    solver: str = "daqp"
+    joint_limit_gain: float = 0.95  # share of the way to a joint limit one iteration may go
+    avoid_self_collision: bool = True
+    # Which bodies are kept apart, and by how much (`collision.CollisionPairs`).
+    self_collision_pairs: tuple[CollisionPairs, ...] = field(default_factory=default_collision_pairs)
+    collision_detection: float = 0.04  # m: pairs (and geoms over the floor) closer than this are bounded
+    collision_gain: float = 0.5  # share of the gap above the margin one iteration may close
+    floor_margin: float = 0.0  # m kept between the floor and the collision geoms (the soles too in `RefineIK`)
+    # The pass after smoothing (`RefineIK`): iterations per frame and the costs of staying at the
+    # smoothed pose (1/m for the root position, 1/rad for its rotation and the joints) against
+    # the held sole points (1/m) and feet (1/rad).
+    refine_iterations: int = 2
+    refine_root_position_cost: float = 5.0
+    refine_root_rotation_cost: float = 3.0
+    refine_leg_cost: float = 0.3
+    refine_upper_body_cost: float = 1.0
+    refine_sole_cost: float = 60.0
+    refine_foot_cost: float = 6.0
+    refine_max_step: float = 0.3  # rad per iteration and joint: the pass corrects, it does not re-solve
 
     def cost_of(self, role: str) -> float:
         return self.point_costs.get(role.removeprefix("left_").removeprefix("right_"), 0.0)
 
 
-class PointsTask(mink.Task):
-    """World positions of K body-frame points, stacked into one 3K-row task.
-
-    Error and Jacobian come from one pass (`compute_qp_residual`), with preallocated buffers:
-    the per-iteration cost is K `mj_jac` calls and a few vector operations.
-    """
-
-    def __init__(self, model: mujoco.MjModel, bodies: np.ndarray, offsets: np.ndarray, costs: np.ndarray):
-        k = len(bodies)
-        super().__init__(cost=np.repeat(np.asarray(costs, dtype=np.float64), 3), gain=1.0, lm_damping=0.0)
-        self.k = 3 * k
-        self.bodies = bodies
-        self.offsets = offsets
-        self.target = np.zeros((k, 3))
-        self._jac = np.zeros((3 * k, model.nv))
-
-    def set_target(self, points: np.ndarray) -> None:
-        self.target[:] = points
-
-    def _points(self, configuration: mink.Configuration) -> np.ndarray:
-        return world_points(configuration.data, self.bodies, self.offsets)
-
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        return (self._points(configuration) - self.target).ravel()
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        return self._jacobian(configuration, self._points(configuration))
-
-    def _jacobian(self, configuration: mink.Configuration, points: np.ndarray) -> np.ndarray:
-        model, data = configuration.model, configuration.data
-        for i, body in enumerate(self.bodies):
-            mujoco.mj_jac(model, data, self._jac[3 * i : 3 * i + 3], None, points[i], int(body))
-        return self._jac
-
-    def compute_qp_residual(self, configuration: mink.Configuration):
-        points = self._points(configuration)
-        error = (points - self.target).ravel()
-        return self._weighted_residual(error, self._jacobian(configuration, points))
-
-
-class OrientationTask(mink.Task):
-    """One body's orientation; error = log(R_target^T R_body), a body-frame rotation vector.
-
-    The Jacobian is R_body^T times the angular Jacobian (the log's own Jacobian is ~identity for
-    the small errors a warm-started frame has), so costs act per body axis (roll, pitch, yaw).
-    """
-
-    k: int = 3
-
-    def __init__(self, model: mujoco.MjModel, body: str, cost: Sequence[float]):
-        super().__init__(cost=np.asarray(cost, dtype=np.float64).copy(), gain=1.0, lm_damping=0.0)
-        self.body_id = model.body(body).id
-        self.target_mat = np.eye(3)
-        self._jacr = np.zeros((3, model.nv))
-
-    def set_target(self, rot: np.ndarray) -> None:
-        self.target_mat[:] = rot
-
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        rot = configuration.data.xmat[self.body_id].reshape(3, 3)
-        return rotation_log(self.target_mat.T @ rot)
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        model, data = configuration.model, configuration.data
-        mujoco.mj_jacBody(model, data, None, self._jacr, self.body_id)
-        return data.xmat[self.body_id].reshape(3, 3).T @ self._jacr
-
-
-def rotation_log(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a 3x3 rotation matrix (axis * angle)."""
-    cos = min(max((r[0, 0] + r[1, 1] + r[2, 2] - 1.0) * 0.5, -1.0), 1.0)
-    angle = np.arccos(cos)
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    s = np.sin(angle)
-    if s < 1e-6:
-        if cos > 0:  # ~identity: log ≈ vee(R - R^T) / 2
-            return 0.5 * w
-        # ~pi: axis from the diagonal (rare: a target turned away by half a turn)
-        axis = np.sqrt(np.maximum((np.diag(r) + 1.0) * 0.5, 0.0))
-        i = int(np.argmax(axis))
-        axis = (r[:, i] + (np.arange(3) == i)) / (2.0 * axis[i] + 1e-12)
-        return angle * axis / np.linalg.norm(axis)
-    return (0.5 * angle / s) * w
+INF = 1e30  # daqp's "no bound"
+SOFT = 8  # daqp's sense flag for a row that may give way when the rows and bounds conflict
 
 
 def collision_geoms(model: mujoco.MjModel) -> np.ndarray:
@@ -280,49 +236,190 @@ def collision_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.flatnonzero((model.geom_group == 3) & (model.geom_bodyid > 0))
 
 
-def geom_lowest_points(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    """(G, 3) the lowest point of each geom: capsules exactly, anything else by its bounding sphere
-    (the same rule as `kinematics.lowest_geom_z`)."""
-    pos = data.geom_xpos[geoms]
-    radius = model.geom_size[geoms, 0]
-    axis = data.geom_xmat[geoms].reshape(-1, 3, 3)[:, :, 2] * model.geom_size[geoms, 1][:, None]
-    capsule = model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
-    end = np.where((axis[:, 2] > 0)[:, None], -axis, axis)  # the end that points down
-    out = pos + np.where(capsule[:, None], end, 0.0)
-    out[:, 2] -= radius
-    return out
+def sole_geoms(robot: Robot, model: mujoco.MjModel | None = None) -> list[np.ndarray]:
+    """Collision geoms of the left and right foot (ankle-roll link)."""
+    model = model or robot.model
+    geoms = collision_geoms(model)
+    return [geoms[model.geom_bodyid[geoms] == robot.body_id(f"{s}_ankle_roll_link")] for s in ("left", "right")]
 
 
-class FloorLimit(mink.Limit):
-    """No collision geom below the floor (z = 0): for every geom whose lowest point is within
-    `detection` of it, the linearised lowest point stays above it, -J_z Δq <= gain (z - margin).
+class BodyJacobians:
+    """Jacobians of world points and body rotations, many bodies at once.
 
-    Cheaper than mink's `CollisionAvoidanceLimit` against a floor geom (one vectorised lowest
-    point per geom, a Jacobian only for the few near the floor), and it keeps a kneeling or
-    crawling source's knees and hands on the floor instead of in it.
+    mujoco's `mj_jac` reads `cdof` (each DoF's motion axis, angular then linear about the tree's
+    centre of mass): a point p on body b moves by lin_j + rot_j x (p - com) per unit of DoF j,
+    for the DoFs on b's path to the root. Done here for all points in a handful of array
+    operations instead of one `mj_jac` call per point. Needs `mj_kinematics` and `mj_comPos`.
     """
 
-    def __init__(
-        self, model: mujoco.MjModel, geoms: np.ndarray, margin: float = 0.0, detection: float = 0.03, gain: float = 0.85
-    ):
-        self.model = model
-        self.geoms = np.asarray(geoms)
-        self.bodies = model.geom_bodyid[self.geoms]
-        self.margin, self.detection, self.gain = margin, detection, gain
-        self._jac = np.zeros((3, model.nv))
+    def __init__(self, model: mujoco.MjModel):
+        chain = np.zeros((model.nbody, model.nv))
+        for body in range(1, model.nbody):
+            b = body
+            while b > 0:
+                adr, num = model.body_dofadr[b], model.body_dofnum[b]
+                chain[body, adr : adr + num] = 1.0
+                b = model.body_parentid[b]
+        self.chain = chain  # (nbody, nv): 1 where the DoF moves the body; the world's row is 0
+        roots = set(model.body_rootid[1:].tolist())
+        if len(roots) != 1:
+            raise ValueError(f"BodyJacobians: one kinematic tree expected, the model has roots {sorted(roots)}")
+        self.root = roots.pop()
+        # skew(o) as a flat 3x3: entries (0,1), (0,2), (1,0), (1,2), (2,0), (2,1) = -z, y, z, -x, -y, x
+        self._skew_at = np.array([1, 2, 3, 5, 6, 7])
+        self._skew_from = np.array([2, 1, 2, 0, 1, 0])
+        self._skew_sign = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
-    def compute_qp_inequalities(self, configuration: mink.Configuration, dt: float) -> mink.Constraint:
-        del dt  # a position bound
-        model, data = self.model, configuration.data
-        low = geom_lowest_points(model, data, self.geoms)
-        near = np.flatnonzero(low[:, 2] < self.detection)
-        if near.size == 0:
-            return mink.Constraint()
-        rows = np.empty((near.size, model.nv))
-        for row, i in enumerate(near):
-            mujoco.mj_jac(model, data, self._jac, None, low[i], int(self.bodies[i]))
-            rows[row] = -self._jac[2]
-        return mink.Constraint(G=rows, h=self.gain * (low[near, 2] - self.margin))
+    def points(
+        self, data: mujoco.MjData, bodies: np.ndarray, points: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(N, 3, nv) translation Jacobians of world points (N, 3) fixed to `bodies` (N,), into
+        `out` when given."""
+        n = len(points)
+        o = points - data.subtree_com[self.root]
+        skew = np.zeros((n, 9))
+        skew[:, self._skew_at] = o[:, self._skew_from] * self._skew_sign
+        cdof = data.cdof
+        # lin + rot x o = lin - skew(o) rot for every DoF column: one (3N x 3) @ (3 x nv) product.
+        jac = (skew.reshape(3 * n, 3) @ cdof[:, :3].T).reshape(n, 3, -1)
+        out = np.subtract(cdof[:, 3:].T, jac, out=out if out is not None else jac)
+        out *= self.chain[bodies][:, None, :]
+        return out
+
+    def rotations(self, data: mujoco.MjData, bodies: np.ndarray) -> np.ndarray:
+        """(N, 3, nv) rotation Jacobians of `bodies` in their own frames (body-axis angular velocity)."""
+        world = self.chain[bodies][:, None, :] * data.cdof[:, :3].T
+        return data.xmat[bodies].reshape(-1, 3, 3).transpose(0, 2, 1) @ world
+
+
+def ik_model(robot: Robot, detection: float) -> mujoco.MjModel:
+    """A copy of the robot's model whose collision geoms report contacts within `detection` m
+    (geom margin), so one `mj_collision` finds every pair and floor contact a bound may need."""
+    model = copy.copy(robot.model)
+    geoms = collision_geoms(model)
+    model.geom_margin[geoms] = detection
+    model.geom_gap[geoms] = 0.0
+    return model
+
+
+class ContactBounds:
+    """Floor and self-collision rows of the QP from one `mj_collision` call.
+
+    `margin[g1, g2]` is the minimum distance kept between geoms g1 and g2 (NaN: not bounded);
+    the floor's row holds each robot geom's floor margin. Contacts of other pairs (a sole on the
+    floor in `FrameIK`, pairs no group names) are dropped.
+    """
+
+    def __init__(self, model: mujoco.MjModel, cfg: IKConfig, floor_free: Sequence[int] = ()):
+        self.model = model
+        self.gain = cfg.collision_gain
+        self.margin = np.full((model.ngeom, model.ngeom), np.nan)
+        if cfg.avoid_self_collision:
+            pairs = robot_pairs(model, cfg.self_collision_pairs)
+            self.margin[pairs.g1, pairs.g2] = pairs.margin
+            self.margin[pairs.g2, pairs.g1] = pairs.margin
+            self.pairs = pairs
+        else:
+            self.pairs = None
+        robot_geoms = collision_geoms(model)
+        self.floor = np.flatnonzero((model.geom_bodyid == 0) & (model.geom_type == int(mujoco.mjtGeom.mjGEOM_PLANE)))
+        bounded = np.setdiff1d(robot_geoms, np.asarray(floor_free, dtype=np.int64))
+        for f in self.floor:
+            self.margin[f, bounded] = self.margin[bounded, f] = cfg.floor_margin
+        self.geom_body = model.geom_bodyid.copy()
+
+    def rows(self, data: mujoco.MjData, jac: BodyJacobians) -> tuple[np.ndarray, np.ndarray] | None:
+        """(G, gap) for every bounded contact, or None when there is none: G = -d(distance)/dq
+        and gap = distance - margin, so G dq <= gain · gap lets the gap shrink by at most that share."""
+        mujoco.mj_collision(self.model, data)
+        n = data.ncon
+        if n == 0:
+            return None
+        con = data.contact
+        geom = con.geom[:n]
+        margin = self.margin[geom[:, 0], geom[:, 1]]
+        keep = np.flatnonzero(margin == margin)  # not NaN
+        if keep.size == 0:
+            return None
+        geom, margin = geom[keep], margin[keep]
+        dist, normal = con.dist[keep], con.frame[keep, :3]  # normal from geom 1 to geom 2
+        half = (0.5 * dist)[:, None] * normal  # the contact point is midway between the surfaces
+        pos = con.pos[keep]
+        j = jac.points(data, self.geom_body[geom.T.ravel()], np.concatenate([pos - half, pos + half]))
+        k = keep.size
+        rows = -(normal[:, None, :] @ (j[k:] - j[:k]))[:, 0]  # -d(distance)/dq
+        return rows, dist - margin
+
+
+class _QP:
+    """The parts both solvers share: model copy, Jacobians, joint bounds, contact rows, one step."""
+
+    def __init__(self, robot: Robot, cfg: IKConfig, floor_free: Sequence[int]):
+        self.robot, self.cfg = robot, cfg
+        self.model = ik_model(robot, cfg.collision_detection)
+        self.data = mujoco.MjData(self.model)
+        self.nv = self.model.nv
+        self.jac = BodyJacobians(self.model)
+        self.contacts = ContactBounds(self.model, cfg, floor_free)
+        self.qadr, self.dadr = robot.qpos_adr, robot.dof_adr
+        self.lo, self.hi = robot.joint_ranges.T.copy()
+        self._lower = np.full(self.nv, -INF)
+        self._upper = np.full(self.nv, INF)
+        self._rows: tuple[np.ndarray, np.ndarray] | None = None
+        self._moved = np.zeros(self.nv)  # Σ dq since the rows were computed
+        self.relaxed = 0  # iterations in which a floor / collision row had to give way
+        self.fallbacks = 0  # iterations daqp could not solve (taken without those rows)
+
+    def update(self) -> None:
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    def set_q(self, q: np.ndarray) -> None:
+        self.data.qpos[:] = q
+        self.update()
+
+    def _bounds(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """Simple bounds on dq: the joints stay in range (a `joint_limit_gain` share of the way to
+        a limit per iteration) and move at most `step` rad; the floating base is free."""
+        q = self.data.qpos[self.qadr]
+        gain = self.cfg.joint_limit_gain
+        upper = np.minimum(gain * (self.hi - q), step)
+        lower = np.maximum(gain * (self.lo - q), -step)
+        self._upper[self.dadr] = np.maximum(upper, lower)  # never crossed, even from outside the range
+        self._lower[self.dadr] = lower
+        return self._lower, self._upper
+
+    def step(self, h: np.ndarray, c: np.ndarray, step: float, fresh_rows: bool = True) -> None:
+        """Solve min ½ dqᵀ h dq + cᵀ dq under the bounds and integrate dq.
+
+        `fresh_rows`: recompute the floor and self-collision rows here; otherwise keep the last
+        ones, their gaps moved by the linear prediction of the steps taken since (-G · Σ dq)."""
+        lower, upper = self._bounds(step)
+        if fresh_rows:
+            self._rows = self.contacts.rows(self.data, self.jac)
+            self._moved[:] = 0.0
+        rows = self._rows
+        if rows is None:
+            a, bu, bl, sense = np.empty((0, self.nv)), upper, lower, np.zeros(self.nv, dtype=np.int32)
+            b = None
+        else:
+            a, gap = rows
+            b = self.contacts.gain * (gap if fresh_rows else gap - a @ self._moved)
+            n = b.size
+            bu = np.concatenate([upper, b])
+            bl = np.concatenate([lower, np.full(n, -INF)])
+            sense = np.concatenate([np.zeros(self.nv, dtype=np.int32), np.full(n, SOFT, dtype=np.int32)])
+        dq, _, flag, _ = daqp.solve(h, c, a, bu, bl, sense)
+        if flag < 0:  # not expected with soft rows; the joint bounds alone are always feasible
+            self.fallbacks += 1
+            dq, _, flag, _ = daqp.solve(h, c, np.empty((0, self.nv)), upper, lower, np.zeros(self.nv, dtype=np.int32))
+            if flag < 0:
+                dq = np.zeros(self.nv)
+        elif b is not None and float(np.max(a @ dq - b)) > 1e-5:
+            self.relaxed += 1
+        self._moved += dq
+        mujoco.mj_integratePos(self.model, self.data.qpos, dq, 1.0)
+        self.update()
 
 
 def _posture_cost(robot: Robot, cfg: IKConfig) -> np.ndarray:
@@ -337,6 +434,25 @@ def _posture_cost(robot: Robot, cfg: IKConfig) -> np.ndarray:
         else:
             cost[dof] = cfg.posture_arm_cost
     return cost
+
+
+def _target_quats(rots: np.ndarray) -> np.ndarray:
+    """(..., 4) conjugate quaternions of rotation matrices (..., 3, 3): q_target⁻¹ for the errors."""
+    flat = np.ascontiguousarray(rots).reshape(-1, 9)
+    out = np.empty((flat.shape[0], 4))
+    for i, m in enumerate(flat):  # once per clip, a µs a matrix
+        mujoco.mju_mat2Quat(out[i], m)
+    out[:, 1:] *= -1.0
+    return out.reshape(rots.shape[:-2] + (4,))
+
+
+def _orientation_errors(data: mujoco.MjData, bodies: np.ndarray, target_conj: np.ndarray, out: np.ndarray) -> None:
+    """Body-frame rotation vectors log(R_targetᵀ R_body) of `bodies` into out (3 N,)."""
+    tmp = np.empty(4)
+    xquat = data.xquat
+    for i, b in enumerate(bodies):
+        mujoco.mju_mulQuat(tmp, target_conj[i], xquat[b])
+        mujoco.mju_quat2Vel(out[3 * i : 3 * i + 3], tmp, 1.0)
 
 
 @dataclass
@@ -355,100 +471,84 @@ class ClipTargets:
         return int(self.points.shape[0])
 
 
-def arm_collision_limit(robot: Robot, cfg: IKConfig) -> mink.CollisionAvoidanceLimit:
-    """Forearms and hands kept off the pelvis, torso and thighs (mink's collision avoidance).
-
-    The G1's hips are wide for its height, so a human hand hanging beside the thigh lands in
-    the robot's hip capsule. Only these pairs: the rest of the robot rarely meets itself in
-    human motion, and each pair costs a distance query per iteration. The model must be built
-    with self-collision on (`ModelOptions(self_collision=True)`): mink skips pairs whose
-    contype / conaffinity bits cannot collide.
-    """
-    model = robot.model
-
-    def geoms(*bodies: str) -> list[int]:
-        ids = [robot.body_id(b) for b in bodies]
-        return [int(g) for g in np.flatnonzero((model.geom_group == 3) & np.isin(model.geom_bodyid, ids))]
-
-    sides = ("left", "right")
-    arms = geoms(*(f"{s}_{b}" for s in sides for b in ("elbow_link", "wrist_pitch_link", "wrist_yaw_link")))
-    trunk = geoms(
-        "pelvis", "torso_link", *(f"{s}_{b}" for s in sides for b in ("hip_roll_link", "hip_yaw_link", "knee_link"))
-    )
-    # mink's bound is gain * (distance - minimum) / dt on a displacement (v * dt): a gain of
-    # `collision_gain * dt` makes it the usual "close at most this share of the gap per step".
-    dt = 1.0 / (cfg.nominal_fps * cfg.iterations)
-    return mink.CollisionAvoidanceLimit(
-        model, [(arms, trunk)], gain=cfg.collision_gain * dt,
-        minimum_distance_from_collisions=cfg.collision_margin, collision_detection_distance=cfg.collision_detection,
-    )  # fmt: skip
-
-
-class FrameIK:
+class FrameIK(_QP):
     """Reusable per-frame IK: build once, then `set_frame(...)` and `solve(...)` each frame, each
     solve starting from the previous frame's solution."""
 
     def __init__(self, robot: Robot, roles: Sequence[str], cfg: IKConfig | None = None):
-        self.robot = robot
-        self.cfg = cfg = cfg or IKConfig()
+        cfg = cfg or IKConfig()
+        # The soles are left off the floor bound: their targets put them on the floor already,
+        # and a bound active on a planted sole every iteration makes the ankles chatter.
+        super().__init__(robot, cfg, np.concatenate(sole_geoms(robot)))
         self.roles = tuple(roles)
-        model = robot.model
-        self.configuration = mink.Configuration(model)
-        bodies, offsets = point_ids(robot, self.roles)
-        self.points = PointsTask(model, bodies, offsets, np.array([cfg.cost_of(r) for r in self.roles]))
-        self.pelvis = OrientationTask(model, "pelvis", cfg.pelvis_orientation_cost)
-        self.torso = OrientationTask(model, "torso_link", cfg.torso_orientation_cost)
-        self.feet = [OrientationTask(model, f"{s}_ankle_roll_link", (0.0, 0.0, 0.0)) for s in ("left", "right")]
-        self.posture = mink.PostureTask(model, cost=_posture_cost(robot, cfg))
+        self.point_bodies, self.point_offsets = point_ids(robot, self.roles)
+        self.rot_bodies = np.array(
+            [robot.body_id(b) for b in ("pelvis", "torso_link", "left_ankle_roll_link", "right_ankle_roll_link")]
+        )
+        k3 = 3 * len(self.roles)
+        self._k3 = k3
+        self._a = np.zeros((k3 + 12, self.nv))  # stacked task Jacobians: points, then 4 orientations
+        self._a_points = self._a[:k3].reshape(-1, 3, self.nv)  # a view: the points' block
+        self._r = np.zeros(k3 + 12)  # ... and errors
+        self._w2 = np.zeros(k3 + 12)  # ... and squared costs
+        self._w2[k3 : k3 + 3] = np.square(cfg.pelvis_orientation_cost)
+        self._w2[k3 + 3 : k3 + 6] = np.square(cfg.torso_orientation_cost)
+        self._target = np.zeros((len(self.roles), 3))
+        self._target_conj = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+        posture = _posture_cost(robot, cfg) ** 2
+        self._posture_w2 = posture[self.dadr]
+        self._diag = posture + cfg.damping
         self.q_default = default_qpos(robot)
-        self.posture.set_target(self.q_default)
-        self.tasks: list[mink.Task] = [self.points, self.pelvis, self.torso, *self.feet, self.posture]
-        self.joint_limit = mink.ConfigurationLimit(model)
-        speed = {name: cfg.max_joint_speed for name in robot.joint_names}
-        # The soles are left out: their targets put them on the floor already, and a floor
-        # bound active on a planted sole every iteration makes the ankles chatter.
-        feet = [robot.body_id(f"{s}_ankle_roll_link") for s in ("left", "right")]
-        geoms = collision_geoms(model)
-        self.floor = FloorLimit(model, geoms[~np.isin(model.geom_bodyid[geoms], feet)])
-        self.limits: list[mink.Limit] = [self.joint_limit, mink.VelocityLimit(model, speed), self.floor]
-        if cfg.avoid_self_collision:
-            self.limits.append(arm_collision_limit(robot, cfg))
-        self.fallbacks = 0  # iterations solved without the floor / collision bounds (infeasible QP)
+        self._quats: np.ndarray | None = None  # (T, 4, 4) target conjugates of the current clip
 
     def reset(self, root_pos: np.ndarray, root_quat_wxyz: np.ndarray) -> None:
         """Start from the default pose, placed at the given root pose."""
         q = self.q_default.copy()
         q[:3] = root_pos
         q[3:7] = root_quat_wxyz
-        self.configuration.update(q)
+        self.set_q(q)
 
     def set_frame(self, targets: ClipTargets, t: int) -> None:
-        self.points.set_target(targets.points[t])
-        self.points.cost.reshape(-1, 3)[:] = targets.point_costs[t][:, None]
-        self.pelvis.set_target(targets.pelvis[t])
-        self.torso.set_target(targets.torso[t])
-        for i, task in enumerate(self.feet):
-            task.set_target(targets.feet[t, i])
-            task.cost[:] = targets.foot_costs[t, i]
+        if self._quats is None or self._quats.shape[0] != targets.num_frames:
+            rots = np.concatenate([targets.pelvis[:, None], targets.torso[:, None], targets.feet], axis=1)
+            self._quats = _target_quats(rots)
+        self._target[:] = targets.points[t]
+        self._w2[: self._k3] = np.repeat(np.square(targets.point_costs[t]), 3)
+        self._w2[self._k3 + 6 :] = np.square(targets.foot_costs[t]).ravel()
+        self._target_conj[:] = self._quats[t]
 
-    def solve(self, iterations: int, dt: float) -> np.ndarray:
-        """Run `iterations` QP steps; the per-step speed bound is dt long (dt = frame time / iterations).
+    def solve(self, iterations: int, dt: float, fresh_jacobians: bool | None = None) -> np.ndarray:
+        """Run `iterations` QP steps; joints move at most `max_joint_speed` · dt per step
+        (dt = frame time / iterations).
+
+        With `IKConfig.linearize_per_frame` (and `fresh_jacobians` not True) the task Jacobians
+        and the floor / self-collision rows are those of the frame's first iteration: a
+        warm-started frame moves little, the task errors are recomputed every iteration (so the
+        fixed point is the same), the rows' gaps follow the linear prediction, and the
+        linearisation is most of an iteration's cost. A pair that comes within reach during the
+        frame's later iterations is bounded from the next frame (and by `RefineIK`).
 
         Frame 0 too runs under the speed bound: its many iterations from the default pose then
-        move in small steps, which the linearised collision bounds need (a large first step could
-        carry a hand into a thigh, and the collision limit only stops pairs from getting deeper).
+        move in small steps, which the linearised collision rows need (a large first step could
+        carry a hand into a thigh).
         """
-        conf, cfg = self.configuration, self.cfg
-        for _ in range(iterations):
-            try:
-                v = mink.solve_ik(conf, self.tasks, dt, cfg.solver, damping=cfg.damping, limits=self.limits)
-            except mink.NoSolutionFound:
-                # The floor and collision bounds together can be infeasible for a step (a hand
-                # wedged between thigh and floor): take it under the joint bounds alone.
-                self.fallbacks += 1
-                v = mink.solve_ik(conf, self.tasks, dt, cfg.solver, damping=cfg.damping, limits=self.limits[:2])
-            conf.integrate_inplace(v, dt)
-        return conf.q.copy()
+        d, k3, a, r = self.data, self._k3, self._a, self._r
+        step = self.cfg.max_joint_speed * dt
+        fresh = not self.cfg.linearize_per_frame if fresh_jacobians is None else fresh_jacobians
+        for it in range(iterations):
+            pts = world_points(d, self.point_bodies, self.point_offsets)
+            r[:k3] = (pts - self._target).ravel()
+            _orientation_errors(d, self.rot_bodies, self._target_conj, r[k3:])
+            if it == 0 or fresh:
+                self.jac.points(d, self.point_bodies, pts, out=self._a_points)
+                a[k3:] = self.jac.rotations(d, self.rot_bodies).reshape(12, self.nv)
+                wa = a * self._w2[:, None]
+                h = a.T @ wa
+                h.flat[:: self.nv + 1] += self._diag
+            c = r @ wa
+            c[self.dadr] += self._posture_w2 * (d.qpos[self.qadr] - self.q_default[self.qadr])
+            self.step(h, c, step, fresh_rows=it == 0 or fresh)
+        return d.qpos.copy()
 
     def solve_clip(
         self, targets: ClipTargets, fps: float, progress: Callable[[int, int], None] | None = None
@@ -456,15 +556,84 @@ class FrameIK:
         """(T, nq): frame 0 from the default pose (many iterations), then warm-started frames;
         `progress(done, total)` is called every 25 frames and at the end."""
         cfg = self.cfg
+        self._quats = None
         root = targets.points[0, self.roles.index("pelvis")]
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, np.ascontiguousarray(targets.pelvis[0]).ravel())
         self.reset(root, quat)
-        out = np.empty((targets.num_frames, self.robot.model.nq))
+        out = np.empty((targets.num_frames, self.model.nq))
         dt = 1.0 / (fps * cfg.iterations)  # the per-frame speed bound split over the iterations
         for t in range(targets.num_frames):
             self.set_frame(targets, t)
-            out[t] = self.solve(cfg.first_frame_iterations if t == 0 else cfg.iterations, dt)
+            out[t] = self.solve(cfg.first_frame_iterations, dt, True) if t == 0 else self.solve(cfg.iterations, dt)
+            if progress is not None and (t % 25 == 24 or t == targets.num_frames - 1):
+                progress(t + 1, targets.num_frames)
+        return out
+
+
+@dataclass
+class RefineTargets:
+    """What `RefineIK` holds each frame to (T frames)."""
+
+    qpos: np.ndarray  # (T, nq) the pose to stay near (the smoothed, grounded clip)
+    soles: np.ndarray  # (T, 4, 3) left ankle sole point, left toe, right ankle sole point, right toe
+    feet: np.ndarray  # (T, 2, 3, 3) left, right foot (ankle-roll link) rotations
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.qpos.shape[0])
+
+
+class RefineIK(_QP):
+    """The pass after smoothing: per frame, from the smoothed pose, a few iterations that hold the
+    sole points and feet to their targets (locked where planted, the smoothed pose's own
+    elsewhere) under the floor and self-collision bounds, moving the rest of the body as little
+    as they can. Unlike `FrameIK`, the soles too are bounded by the floor: each frame starts
+    afresh, so the bound cannot make them chatter."""
+
+    def __init__(self, robot: Robot, cfg: IKConfig | None = None):
+        cfg = cfg or IKConfig()
+        super().__init__(robot, cfg, ())
+        foot = [robot.body_id(f"{s}_ankle_roll_link") for s in ("left", "right")]
+        self.sole_bodies = np.repeat(foot, 2)
+        self.sole_offsets = np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2, dtype=np.float64)
+        self.foot_bodies = np.array(foot)
+        cost = np.zeros(self.nv)
+        cost[:3] = cfg.refine_root_position_cost
+        cost[3:6] = cfg.refine_root_rotation_cost
+        for name, dof in zip(robot.joint_names, robot.dof_adr):
+            legs = "hip" in name or "knee" in name or "ankle" in name
+            cost[dof] = cfg.refine_leg_cost if legs else cfg.refine_upper_body_cost
+        self._stay_w2 = cost**2
+        self._diag = self._stay_w2 + cfg.damping
+        self._a = np.zeros((18, self.nv))  # 4 sole points, 2 feet
+        self._a_points = self._a[:12].reshape(4, 3, self.nv)
+        self._r = np.zeros(18)
+        self._w2 = np.concatenate([np.full(12, cfg.refine_sole_cost**2), np.full(6, cfg.refine_foot_cost**2)])
+        self._dq = np.zeros(self.nv)
+
+    def refine_clip(self, targets: RefineTargets, progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+        """(T, nq) refined poses; `progress(done, total)` is called every 25 frames and at the end."""
+        cfg, d, a, r = self.cfg, self.data, self._a, self._r
+        quats = _target_quats(targets.feet)
+        out = targets.qpos.copy()
+        for t in range(targets.num_frames):
+            self.set_q(targets.qpos[t])
+            for it in range(cfg.refine_iterations):
+                pts = world_points(d, self.sole_bodies, self.sole_offsets)
+                r[:12] = (pts - targets.soles[t]).ravel()
+                _orientation_errors(d, self.foot_bodies, quats[t], r[12:])
+                if it == 0 or not cfg.linearize_per_frame:  # as in `FrameIK.solve`
+                    self.jac.points(d, self.sole_bodies, pts, out=self._a_points)
+                    a[12:] = self.jac.rotations(d, self.foot_bodies).reshape(6, self.nv)
+                    wa = a * self._w2[:, None]
+                    h = a.T @ wa
+                    h.flat[:: self.nv + 1] += self._diag
+                c = r @ wa
+                mujoco.mj_differentiatePos(self.model, self._dq, 1.0, targets.qpos[t], d.qpos)
+                c += self._stay_w2 * self._dq
+                self.step(h, c, cfg.refine_max_step, fresh_rows=it == 0 or not cfg.linearize_per_frame)
+            out[t] = d.qpos
             if progress is not None and (t % 25 == 24 or t == targets.num_frames - 1):
                 progress(t + 1, targets.num_frames)
         return out

@@ -5,8 +5,9 @@ Definitions:
   * position error: distance between each mapped robot point (FK of the output) and its target
     (the scaled, grounded, contact-held human point), mean and max over points and frames, mm;
   * foot skating: horizontal speed of the two sole points the retargeter plants, under the
-    ankle and under the ball of the foot (`ik.ANKLE_SOLE_OFFSET`, `ik.TOE_OFFSET`), over the frame pairs in which that point is within `CONTACT_HEIGHT` of the
-    floor in both frames, cm/s (mean over those samples, and max);
+    ankle and under the ball of the foot (`ik.ANKLE_SOLE_OFFSET`, `ik.TOE_OFFSET`), over the
+    frame pairs in which that point is within `CONTACT_HEIGHT` of the floor in both frames,
+    cm/s (mean over those samples, and max);
   * penetration: depth of the lowest collision geom (group 3) below z = 0 over the clip, mm (0
     when nothing goes below the floor);
   * joint-limit hits: (frame, joint) pairs within `LIMIT_TOL` of a limit, and frames with any;
@@ -15,6 +16,10 @@ Definitions:
     built with self-collision on (`ModelOptions(self_collision=True)`: adjacent links and the
     pairs that touch at rest excluded, as in the model);
   * jerk: mean |d³q/dt³| over frames and joints, rad/s³ (finite differences).
+What the source brings, in `extra` (set by `retarget`): `source_foot_skating_cm_s`, the skating
+measure on the human's own foot joints (`source_skating`), and `source_self_collision_frames`,
+the frames in which the scaled source pose puts a limb inside the body
+(`collision.source_self_collision`).
 """
 
 from __future__ import annotations
@@ -27,8 +32,7 @@ import mujoco
 import numpy as np
 
 from gmt_play.motion.motion import Motion
-from gmt_play.motion.synth import geom_bottoms
-from gmt_play.retarget.ik import ANKLE_SOLE_OFFSET, TOE_OFFSET, collision_geoms, point_ids, world_points
+from gmt_play.retarget.ik import ANKLE_SOLE_OFFSET, TOE_OFFSET, collision_geoms, point_ids
 from gmt_play.robot.mjcf import ModelOptions
 from gmt_play.robot.robot import Robot, load_robot
 
@@ -77,17 +81,55 @@ def motion_qpos(robot: Robot, motion: Motion) -> np.ndarray:
     return q
 
 
-def sole_points(robot: Robot, qpos: np.ndarray) -> np.ndarray:
-    """(T, 4, 3): left ankle sole point, left toe, right ankle sole point, right toe."""
-    bodies = np.array([robot.body_id(f"{s}_ankle_roll_link") for s in ("left", "right") for _ in range(2)])
-    offsets = np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2, dtype=np.float64)
-    data = mujoco.MjData(robot.model)
-    out = np.empty((qpos.shape[0], 4, 3))
-    for t in range(qpos.shape[0]):
+@dataclass
+class ClipKinematics:
+    """Forward kinematics of every frame of a clip, from one pass (`clip_kinematics`)."""
+
+    body_pos: np.ndarray  # (T, nbody, 3)
+    body_rot: np.ndarray  # (T, nbody, 3, 3)
+    body_quat: np.ndarray  # (T, nbody, 4) w, x, y, z
+    geom_bottom: np.ndarray  # (T, G) lowest z of each collision geom (`geoms`)
+    geoms: np.ndarray  # (G,) the robot's collision geoms
+
+    def points(self, bodies: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """(T, K, 3) world positions of body-frame points (K bodies, (K, 3) offsets)."""
+        return self.body_pos[:, bodies] + np.einsum("tkij,kj->tki", self.body_rot[:, bodies], offsets)
+
+    def lowest(self, geoms: np.ndarray | None = None) -> np.ndarray:
+        """(T,) lowest z of `geoms` (default: all collision geoms)."""
+        cols = slice(None) if geoms is None else np.searchsorted(self.geoms, geoms)
+        return self.geom_bottom[:, cols].min(axis=1)
+
+
+def clip_kinematics(robot: Robot, qpos: np.ndarray) -> ClipKinematics:
+    """One `mj_kinematics` per frame, everything else vectorised over the clip afterwards."""
+    model = robot.model
+    data = mujoco.MjData(model)
+    n = qpos.shape[0]
+    geoms = collision_geoms(model)
+    pos, rot, quat = np.empty((n, model.nbody, 3)), np.empty((n, model.nbody, 9)), np.empty((n, model.nbody, 4))
+    gz, gaxis = np.empty((n, model.ngeom)), np.empty((n, model.ngeom))
+    for t in range(n):
         data.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(robot.model, data)
-        out[t] = world_points(data, bodies, offsets)
-    return out
+        mujoco.mj_kinematics(model, data)
+        pos[t], rot[t], quat[t] = data.xpos, data.xmat, data.xquat
+        gz[t], gaxis[t] = data.geom_xpos[:, 2], data.geom_xmat[:, 8]
+    # Lowest point: a capsule's lower end (its axis is the geom's z), any other geom's bounding
+    # sphere, as `synth.geom_bottoms` computes it frame by frame.
+    capsule = model.geom_type[geoms] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+    half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
+    bottom = gz[:, geoms] - np.abs(gaxis[:, geoms]) * half - model.geom_size[geoms, 0]
+    return ClipKinematics(pos, rot.reshape(n, -1, 3, 3), quat, bottom, geoms)
+
+
+SOLE_BODIES = tuple(f"{s}_ankle_roll_link" for s in ("left", "right") for _ in range(2))
+SOLE_OFFSETS = np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2, dtype=np.float64)
+
+
+def sole_points(robot: Robot, qpos: np.ndarray, fk: ClipKinematics | None = None) -> np.ndarray:
+    """(T, 4, 3): left ankle sole point, left toe, right ankle sole point, right toe."""
+    fk = fk or clip_kinematics(robot, qpos)
+    return fk.points(np.array([robot.body_id(b) for b in SOLE_BODIES]), SOLE_OFFSETS)
 
 
 def skating(soles: np.ndarray, fps: float) -> tuple[float, float, float]:
@@ -122,7 +164,8 @@ def self_collision_frames(variant: str, qpos: np.ndarray) -> int:
     count = 0
     for t in range(qpos.shape[0]):
         data.qpos[:] = qpos[t]
-        mujoco.mj_fwdPosition(model, data)  # kinematics + collision, what mj_forward does for contacts
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_collision(model, data)  # the contacts mj_forward would find, without the dynamics
         if data.ncon and np.any(data.contact.dist[: data.ncon] < 0):
             count += 1
     return count
@@ -144,20 +187,10 @@ def assess(
 ) -> QualityReport:
     """Measure a retargeted clip against the targets it was solved for (targets (T, K, 3), `roles` order)."""
     qpos = motion_qpos(robot, motion)
-    model = robot.model
-    bodies, offsets = point_ids(robot, roles)
-    sole_bodies = np.array([robot.body_id(f"{s}_ankle_roll_link") for s in ("left", "right") for _ in range(2)])
-    sole_offsets = np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2, dtype=np.float64)
-    geoms = collision_geoms(model)
-    data = mujoco.MjData(model)
-    points, soles = np.empty((qpos.shape[0], len(roles), 3)), np.empty((qpos.shape[0], 4, 3))
-    lowest = np.inf
-    for t in range(qpos.shape[0]):  # one FK pass for every measure
-        data.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(model, data)
-        points[t] = world_points(data, bodies, offsets)
-        soles[t] = world_points(data, sole_bodies, sole_offsets)
-        lowest = min(lowest, float(geom_bottoms(model, data, geoms).min()))
+    fk = clip_kinematics(robot, qpos)  # one FK pass for every measure
+    points = fk.points(*point_ids(robot, roles))
+    soles = sole_points(robot, qpos, fk)
+    lowest = float(fk.lowest().min())
     err = np.linalg.norm(points - targets, axis=-1)  # (T, K)
     skate_mean, skate_max, touch = skating(soles, motion.fps)
     lo, hi = robot.joint_ranges.T

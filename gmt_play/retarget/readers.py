@@ -43,7 +43,7 @@ from gmt_play.motion.formats.safe_pickle import safe_loads
 from gmt_play.motion.validate import DEFAULT_LIMITS, Limits, check_file_size, check_frames, scan_text_table
 from gmt_play.retarget import bvh as bvh_mod
 from gmt_play.retarget.human import CANONICAL, HumanMotion, y_up_to_z_up
-from gmt_play.retarget.skeletons import SKELETONS, SMPL22, Skeleton, identify_skeleton
+from gmt_play.retarget.skeletons import SKELETONS, SMPL22, Skeleton, base_name, closest_skeleton, identify_skeleton
 
 # Metres per file unit. "cmu": the CMU ASF files' `length 0.45` (1/0.45 inch per unit).
 UNITS: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": 0.0254 / 0.45}
@@ -314,32 +314,78 @@ def _bvh_canonical(
         return _roles_to_indices(path, "canonical", canonical, names), "given"
     skeleton = identify_skeleton(names)
     if skeleton is None:
+        closest, lacks = closest_skeleton(names)
         raise MotionFormatError(
             path,
             "HIERARCHY",
-            f"unknown skeleton (known: {list(SKELETONS)}); its joints are {names[:40]}: "
-            "pass canonical={role: joint name} for at least " + ", ".join(REQUIRED_ROLES),
+            f"unknown skeleton (known: {list(SKELETONS)}; closest: {closest.name!r}, which would need joints "
+            f"{lacks[:12]}); its joints are {names[:40]}: pass canonical={{role: joint name}} for at least "
+            + ", ".join(REQUIRED_ROLES),
         )
-    return skeleton.canonical_indices(names), skeleton.name
+    roles = skeleton.canonical_indices(names)
+    bases = [base_name(n) for n in names]
+    repeated = sorted({bases[i] for i in roles.values() if bases.count(bases[i]) > 1})
+    if repeated:
+        clash = [n for n in names if base_name(n) in repeated[:1]]
+        raise MotionFormatError(
+            path,
+            "HIERARCHY",
+            f"joints {clash} are the same {skeleton.name} joint under different namespaces (several characters "
+            "in one file?): export one skeleton per file, or pass canonical={role: joint name}",
+        )
+    return roles, skeleton.name
+
+
+UP_AXES = ("y", "z")
+
+
+def detect_bvh_up(bvh: bvh_mod.BvhData, canonical: dict[str, int], path: str | Path) -> tuple[str, str]:
+    """(the file's up axis, how it was decided) from the rest pose (all channels zero): the axis
+    along which the head (or neck, or chest) sits above the pelvis. Only +y and +z are read; a
+    rest pose standing along another axis is refused, naming the axis it found."""
+    top = next((r for r in ("head", "neck", "spine") if r in canonical), None)
+    if top is None:
+        return "y", "default (no head, neck or chest role to measure)"
+    rest = bvh_mod.rest_positions(bvh)
+    v = rest[canonical[top]] - rest[canonical["pelvis"]]
+    axis = int(np.argmax(np.abs(v)))
+    name = ("-" if v[axis] < 0 else "+") + "xyz"[axis]
+    if name not in ("+y", "+z"):
+        raise MotionFormatError(
+            path,
+            "up",
+            f"the rest pose stands along {name} ({top} - pelvis = {np.round(v, 3).tolist()} file units); only y-up "
+            "and z-up files are read: pass up='y' or up='z' if the rest pose is not upright",
+        )
+    return name[1], f"detected: rest-pose {top} above the pelvis along {name}"
 
 
 def read_bvh(
     path: str | Path,
     unit: float | str | None = None,
-    up: str = "y",
+    up: str | None = None,
     canonical: Mapping[str, str] | None = None,
     limits: Limits = DEFAULT_LIMITS,
 ) -> HumanMotion:
     """A BVH file with global positions and orientations from forward kinematics.
 
     `unit`: metres per file unit (or a name in UNITS); None detects it from the skeleton's size.
-    `up`: the file's up axis, "y" (almost every BVH) or "z". `canonical`: role -> joint name for a
-    skeleton not in `skeletons.SKELETONS`.
+    `up`: the file's up axis, "y" (almost every BVH) or "z"; None detects it from the rest pose
+    (`detect_bvh_up`). `canonical`: role -> joint name for a skeleton not in
+    `skeletons.SKELETONS`.
     """
-    if up not in ("y", "z"):
-        raise MotionFormatError(path, "up", f"expected 'y' or 'z', got {up!r}")
+    if up is not None and up not in UP_AXES:
+        raise MotionFormatError(path, "up", f"expected 'y' or 'z' (or None: detect), got {up!r}")
     data = bvh_mod.parse_bvh(path, limits)
+    if not 0 < data.fps <= limits.max_fps:
+        raise MotionFormatError(
+            path, "Frame Time", f"{data.frame_time:g} s is {data.fps:.6g} fps; expected at most {limits.max_fps:g} fps"
+        )
     roles, skeleton = _bvh_canonical(path, data.joint_names, canonical)
+    if up is None:
+        up, up_source = detect_bvh_up(data, roles, path)
+    else:
+        up_source = "given"
     if unit is None:
         scale, unit_source = detect_bvh_unit(data, roles)
     else:
@@ -352,7 +398,8 @@ def read_bvh(
         positions = y_up_to_z_up(positions)
         orientations = quat.mul(quat.mul(_Q_Y_UP_TO_Z_UP, orientations), quat.conj(_Q_Y_UP_TO_Z_UP))
     meta = {
-        "format": "bvh", "up": up, "unit_m": scale, "unit_source": unit_source, "skeleton": skeleton,
+        "format": "bvh", "up": up, "up_source": up_source, "unit_m": scale, "unit_source": unit_source,
+        "skeleton": skeleton,
         "frame_time": data.frame_time, "channels": int(data.values.shape[1]),
     }  # fmt: skip
     return _finish(
@@ -601,6 +648,6 @@ def load_human(path: str | Path, **options: Any) -> HumanMotion:
 
 __all__ = [
     "UNITS", "MDM_FPS", "REQUIRED_ROLES", "JointMapping", "NpyHeader",
-    "detect_bvh_unit", "detect_human_format", "load_human", "load_mapping", "normalise_start",
+    "detect_bvh_unit", "detect_bvh_up", "detect_human_format", "load_human", "load_mapping", "normalise_start",
     "read_bvh", "read_humanml3d", "read_joint_array", "read_mdm", "read_npy_header",
 ]  # fmt: skip

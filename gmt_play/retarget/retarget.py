@@ -20,10 +20,18 @@ Pipeline of `retarget(human, dof, fps, config)`:
   5. orientation targets: pelvis and torso from the hip and shoulder lines (aligned source
      orientations when the source has them), flat feet while planted;
   6. per-frame IK (`ik.FrameIK`): warm-started, a fixed few iterations per frame, with joint,
-     speed, floor and arm-vs-trunk collision limits;
+     speed, floor and self-collision bounds (`IKConfig.self_collision_pairs`);
   7. zero-phase Gaussian smoothing of the joint and root trajectories, re-clipped to the limits;
   8. root height (`ground_root`): the supporting foot's lowest collision point put on the floor
-     (the shift interpolated through flight phases and smoothed), and no geom below z = 0.
+     (the shift interpolated through flight phases and smoothed), and no geom below z = 0;
+  9. planted feet locked (`lock_feet`, `ik.RefineIK`): from the smoothed clip, each planted
+     sole point held where its contact put it (position and yaw, blended in and out), soles
+     that slide over the floor lifted, the floor and self-collision bounds restored; the
+     correction is smoothed over about a frame (`smooth_correction`) and the root raised
+     wherever a geom would still be below the floor (`floor_guard`);
+ 10. the quality report (`quality.assess`), with what the source brings beside it: its own
+     foot skating and the frames in which its scaled pose penetrates itself
+     (`collision.source_self_collision`).
 """
 
 from __future__ import annotations
@@ -39,7 +47,8 @@ import numpy as np
 
 from gmt_play import quat
 from gmt_play.motion.motion import Motion, joint_set_for
-from gmt_play.motion.synth import gaussian_smooth, geom_bottoms, minimum_jerk
+from gmt_play.motion.synth import gaussian_smooth, minimum_jerk
+from gmt_play.retarget.collision import SourceBodyConfig, source_self_collision
 from gmt_play.retarget.human import CANONICAL, HumanMotion
 from gmt_play.retarget.ik import (
     REQUIRED_ROLES,
@@ -48,12 +57,14 @@ from gmt_play.retarget.ik import (
     ClipTargets,
     FrameIK,
     IKConfig,
-    collision_geoms,
+    RefineIK,
+    RefineTargets,
     default_qpos,
     fk_points,
     role_parent,
+    sole_geoms,
 )
-from gmt_play.retarget.quality import QualityReport, assess, source_skating
+from gmt_play.retarget.quality import QualityReport, assess, clip_kinematics, sole_points, source_skating
 from gmt_play.robot.mjcf import ModelOptions
 from gmt_play.robot.robot import Robot, load_robot
 
@@ -76,6 +87,12 @@ class ContactConfig:
     max_drop: float = 0.15  # m, the most the body is lowered to reach a planted foot
     max_leg_extension: float = 0.97  # share of the full leg length a planted leg may stretch to first
     drop_smoothing: float = 0.05  # s, σ of the Gaussian on that drop
+    # After smoothing (`lock_feet`): a free foot moving faster than this (m/s) is lifted off the
+    # floor (`swing_clearance`, ramping up to twice this speed).
+    slide_speed: float = 0.05
+    lift_smoothing: float = 0.04  # s, σ of the Gaussian on that lift (it applies to soles not locked)
+    lift_softness: float = 0.002  # m, width of the soft maximum that joins the lift to the sole's height
+    lock_blend: float = 0.1  # s over which a lock blends in before and out after a contact
 
 
 @dataclass(frozen=True)
@@ -91,7 +108,12 @@ class RetargetConfig:
     input_smoothing_frames: float = 0.5
     smoothing: float = 0.03  # s, σ of the zero-phase Gaussian on joints and root (0: off)
     ground_smoothing: float = 0.08  # s, σ of the Gaussian on the root-height correction
+    # After smoothing: planted soles locked, free sliding feet lifted, floor and self-collision
+    # bounds restored (`RefineIK`). Off: the smoothed clip as it is.
+    refine: bool = True
+    refine_smoothing: float = 0.02  # s, σ of the Gaussian on the refinement's correction (`smooth_correction`)
     self_collision_check: bool = True  # count self-collision frames in the quality report
+    source_body: SourceBodyConfig = field(default_factory=SourceBodyConfig)  # the source's own self-collision test
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -320,22 +342,21 @@ def detect_contacts(track: np.ndarray, rest: float, fps: float, cfg: ContactConf
     return contact
 
 
-def hold(track: np.ndarray, contact: np.ndarray, floor_z: float, blend_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """(the track with each contact run held still on the floor, the hold's weight per frame).
+def blend_runs(
+    track: np.ndarray, contact: np.ndarray, held: np.ndarray, blend_frames: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(the track with each contact run r replaced by `held[r]`, the hold's weight per frame).
 
-    The held position is the run's first x, y (where the contact starts) at the floor height
-    `floor_z`. (The run's median, where a sliding source foot settles on average, was tried:
-    it moves the arriving foot further while it is already near the floor.) The correction
-    (held minus free target) is faded in before and out after each run over `blend_frames` with
-    a minimum-jerk ramp, so the targets stay smooth; overlapping fades keep the larger weight.
+    The correction (held minus free value) is faded in before and out after each run over
+    `blend_frames` with a minimum-jerk ramp, so the result stays smooth; where fades overlap the
+    larger weight wins. `track` (T, D), `held` (R, D) for the R runs of `contact`.
     """
     n = track.shape[0]
     offset = np.zeros_like(track)
     weight = np.zeros(n)
     ramp = minimum_jerk(1.0 - np.arange(1, blend_frames + 1) / (blend_frames + 1))
-    for a, b in runs(contact):
-        held = np.array([track[a, 0], track[a, 1], floor_z])
-        offset[a:b] = held - track[a:b]
+    for (a, b), value in zip(runs(contact), held):
+        offset[a:b] = value - track[a:b]
         weight[a:b] = 1.0
         for edge, direction in ((a, -1), (b - 1, 1)):
             for k, w in enumerate(ramp, start=1):
@@ -346,6 +367,18 @@ def hold(track: np.ndarray, contact: np.ndarray, floor_z: float, blend_frames: i
                     weight[t] = w
                     offset[t] = w * offset[edge]
     return track + offset, weight
+
+
+def hold(track: np.ndarray, contact: np.ndarray, floor_z: float, blend_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the track with each contact run held still on the floor, the hold's weight per frame).
+
+    The held position is the run's first x, y (where the contact starts) at the floor height
+    `floor_z`. (The run's median, where a sliding source foot settles on average, was tried:
+    it moves the arriving foot further while it is already near the floor.) Blended in and out
+    as `blend_runs` does.
+    """
+    held = [np.array([track[a, 0], track[a, 1], floor_z]) for a, _ in runs(contact)]
+    return blend_runs(track, contact, np.array(held).reshape(-1, 3), blend_frames)
 
 
 @dataclass
@@ -569,21 +602,33 @@ def smooth_qpos(robot: Robot, qpos: np.ndarray, sigma_frames: float) -> np.ndarr
     return out
 
 
+def smooth_correction(robot: Robot, reference: np.ndarray, corrected: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """`reference` plus the correction (`corrected` minus `reference`, in the tangent space)
+    through a zero-phase Gaussian, then the joints clipped to their ranges.
+
+    The refinement's corrections sit where contacts start and end (the smoothing had spread the
+    swing into the stance's first and last frames) and change within a frame or two; a
+    Gaussian of about one frame takes back most of the jerk that adds and leaves the locks
+    within a few mm/s (see docs/retargeting.md)."""
+    if sigma_frames <= 0:
+        return corrected
+    model = robot.model
+    delta = np.empty((reference.shape[0], model.nv))
+    for t in range(reference.shape[0]):
+        mujoco.mj_differentiatePos(model, delta[t], 1.0, reference[t], corrected[t])
+    delta = gaussian_smooth(delta, sigma_frames)
+    out = reference.copy()
+    for t in range(reference.shape[0]):
+        mujoco.mj_integratePos(model, out[t], delta[t], 1.0)
+    lo, hi = robot.joint_ranges.T
+    out[:, robot.qpos_adr] = np.clip(out[:, robot.qpos_adr], lo, hi)
+    return out
+
+
 def lowest_points(robot: Robot, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lowest collision point of the robot (T,), of each foot (T, 2)) per frame."""
-    model = robot.model
-    data = mujoco.MjData(model)
-    all_geoms = collision_geoms(model)
-    feet = [all_geoms[model.geom_bodyid[all_geoms] == robot.body_id(f"{s}_ankle_roll_link")] for s in SIDES]
-    lowest, foot = np.empty(qpos.shape[0]), np.empty((qpos.shape[0], 2))
-    for t in range(qpos.shape[0]):
-        data.qpos[:] = qpos[t]
-        mujoco.mj_kinematics(model, data)
-        z = geom_bottoms(model, data, all_geoms)  # vectorised `kinematics.lowest_geom_z`
-        lowest[t] = z.min()
-        for i, geoms in enumerate(feet):
-            foot[t, i] = geom_bottoms(model, data, geoms).min()
-    return lowest, foot
+    fk = clip_kinematics(robot, qpos)
+    return fk.lowest(), np.stack([fk.lowest(g) for g in sole_geoms(robot)], axis=1)
 
 
 def ground_root(
@@ -606,10 +651,85 @@ def ground_root(
     return out, shift
 
 
+# --- planted feet and bounds after smoothing ---------------------------------------------------
+
+
+def sole_contacts(contacts: Contacts) -> np.ndarray:
+    """(T, 4) bool: left ankle sole point, left toe, right ankle sole point, right toe planted
+    (`quality.sole_points` order; without a toe role the toe point follows its ankle)."""
+    return np.stack(
+        [contacts.points.get(f"{s}_{k}", contacts.points[f"{s}_ankle"]) for s in SIDES for k in ("ankle", "foot")],
+        axis=1,
+    )
+
+
+def foot_frames(robot: Robot, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sole points (T, 4, 3) in `quality.sole_points` order, foot quaternions (T, 2, 4)) per frame."""
+    fk = clip_kinematics(robot, qpos)
+    feet = [robot.body_id(f"{s}_ankle_roll_link") for s in SIDES]
+    return sole_points(robot, qpos, fk), fk.body_quat[:, feet]
+
+
+def lock_feet(robot: Robot, qpos: np.ndarray, contacts: Contacts, fps: float, cfg: ContactConfig) -> RefineTargets:
+    """Sole points and feet for the pass after smoothing: planted sole points locked in the world,
+    planted feet at a locked yaw, soles that move fast near the floor lifted off it.
+
+    The IK holds planted targets softly, and the smoothing after it moves the stance leg a few
+    mm; this pins the result. Each contact run's lock is where the smoothed clip put the point
+    (median over the run), so the lock removes drift without moving the foot; the yaw lock is
+    the run's mean yaw of a foot with both points planted. Locks blend in before and out after
+    each run over `lock_blend` seconds (minimum-jerk), as the targets' holds do. Outside the
+    locks every target is the smoothed clip's own point, so the pass holds each sole where it
+    was unless there is something to correct, and nothing switches on or off between frames.
+    """
+    blend = max(1, round(cfg.lock_blend * fps))
+    soles, quats = foot_frames(robot, qpos)
+    planted = sole_contacts(contacts)
+    targets, weight = np.empty_like(soles), np.zeros(planted.shape)
+    for p in range(4):
+        held = [np.median(soles[a:b, p], axis=0) for a, b in runs(planted[:, p])]
+        targets[:, p], weight[:, p] = blend_runs(soles[:, p], planted[:, p], np.array(held).reshape(-1, 3), blend)
+    # While a lock blends in or out it moves the sole along the floor only: pulled down to the
+    # lock's height as well, a sole taking off would stay low while it catches up with the clip.
+    targets[:, :, 2] = np.where(weight < 1.0, np.maximum(targets[:, :, 2], soles[:, :, 2]), targets[:, :, 2])
+    # A sole that is not locked and moves faster than `slide_speed` is lifted `swing_clearance`
+    # off the floor (ramping up to twice that speed): a sole sliding on the floor is what skating
+    # measures, a robot cannot slide a loaded foot, and a source contact that starts late or
+    # ends early (a sliding foot, a fast take-off) would otherwise drag the blend along the
+    # floor. The lift is smoothed in time and joined to the sole's height by a soft maximum: a
+    # hard max() puts a kink in the sole's path, which the legs turn into jerk.
+    speed = np.linalg.norm(np.gradient(targets[:, :, :2], axis=0), axis=2) * fps
+    lift = cfg.swing_clearance * minimum_jerk((speed - cfg.slide_speed) / cfg.slide_speed)
+    lift = gaussian_smooth(np.where(weight < 1.0, lift, 0.0), cfg.lift_smoothing * fps)
+    z = targets[:, :, 2]
+    soft = cfg.lift_softness * np.logaddexp(0.0, (lift - z) / cfg.lift_softness)
+    targets[:, :, 2] = np.maximum(z + np.where(lift > 1e-4, soft, 0.0), 0.0)  # never inside the floor
+    roll, pitch, yaw = quat.to_euler_xyz(quats)  # (T, 2) each
+    yaw = np.unwrap(yaw, axis=0)
+    feet = np.empty(quats.shape[:2] + (3, 3))
+    for i in range(2):
+        flat = planted[:, 2 * i] & planted[:, 2 * i + 1]
+        held = [[yaw[a:b, i].mean()] for a, b in runs(flat)]
+        yaw_t, _ = blend_runs(yaw[:, i : i + 1], flat, np.array(held).reshape(-1, 1), blend)
+        # Roll and pitch stay the smoothed clip's: the two locked sole points already put a
+        # planted foot flat on the floor, and flattening it again over the short blend jerks the ankle.
+        feet[:, i] = quat.to_matrix(quat.from_euler_xyz(roll[:, i], pitch[:, i], yaw_t[:, 0]))
+    return RefineTargets(qpos=qpos, soles=targets, feet=feet)
+
+
+def floor_guard(robot: Robot, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Root raised in every frame with a geom below z = 0, by that depth; returns (qpos, raise)."""
+    lowest, _ = lowest_points(robot, qpos)
+    lift = np.maximum(-lowest, 0.0)
+    out = qpos.copy()
+    out[:, 2] += lift
+    return out, lift
+
+
 @lru_cache(maxsize=4)
 def retarget_robot(variant: str) -> Robot:
     """The built-in G1 without actuators (kinematics only), cached per variant. Self-collision is
-    on only for its contype / conaffinity bits, which mink's collision limit needs."""
+    on only for its contype / conaffinity bits, which the IK's collision bounds filter pairs by."""
     return load_robot(variant, options=ModelOptions(variant=variant, actuators="none", self_collision=True))
 
 
@@ -673,14 +793,27 @@ def retarget(
 
     t_ik = time.perf_counter()
     ik = FrameIK(robot, scaled.roles, cfg.ik)
-    # The IK is most of the time (see benchmarks/bench_retarget.py): it spans 5-85 % of the job.
-    report_progress("solving IK", 0.05)
+    # The IK passes are most of the time (see benchmarks/bench_retarget.py): the first spans
+    # 5-70 % of the job, the refinement after smoothing 70-85 %.
+    start, split, end = 0.05, 0.70 if cfg.refine else 0.85, 0.85
+    report_progress("solving IK", start)
     qpos = ik.solve_clip(
-        prep.targets, src.fps, lambda done, total: report_progress("solving IK", 0.05 + 0.8 * done / total)
+        prep.targets, src.fps, lambda done, total: report_progress("solving IK", start + (split - start) * done / total)
     )
     ik_seconds = time.perf_counter() - t_ik
     qpos = smooth_qpos(robot, qpos, cfg.smoothing * src.fps)
     qpos, shift = ground_root(robot, qpos, prep.contacts.support, cfg.ground_smoothing * src.fps)
+    refine = None
+    if cfg.refine:
+        t_refine = time.perf_counter()
+        refine = RefineIK(robot, cfg.ik)
+        refined = refine.refine_clip(
+            lock_feet(robot, qpos, prep.contacts, src.fps, cfg.contact),
+            lambda done, total: report_progress("holding feet", split + (end - split) * done / total),
+        )
+        qpos = smooth_correction(robot, qpos, refined, cfg.refine_smoothing * src.fps)
+        ik_seconds += time.perf_counter() - t_refine
+    qpos, lift = floor_guard(robot, qpos)
 
     motion = Motion(
         fps=src.fps,
@@ -706,6 +839,8 @@ def retarget(
         ),
         3,
     )  # fmt: skip
+    source_collides, source_pairs = source_self_collision(scaled.roles, scaled.targets, cfg.source_body)
+    report.extra["source_self_collision_frames"] = int(source_collides.sum())
     report.seconds = time.perf_counter() - t_start
     motion.meta = {
         "generator": "gmt_play.retarget",
@@ -723,7 +858,10 @@ def retarget(
         "max_root_shift_m": round(float(np.max(np.abs(shift))), 6),
         "max_reach_drop_m": round(float(-np.min(prep.drop)), 6),
         "orientation_targets": prep.orientation_sources,
-        "ik_fallbacks": ik.fallbacks,
+        "ik_fallbacks": ik.fallbacks + (refine.fallbacks if refine else 0),
+        "ik_relaxed_iterations": ik.relaxed + (refine.relaxed if refine else 0),
+        "max_floor_guard_lift_m": round(float(np.max(lift)), 6),
+        "source_self_collision_pairs": source_pairs,
         "config": cfg.to_dict(),
         "quality": report.to_dict(),
     }  # fmt: skip

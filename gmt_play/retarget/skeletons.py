@@ -14,10 +14,14 @@ BVH files carry their own hierarchy; the tables here name the skeletons we know 
 can be recognised (`identify_skeleton`) and its roles filled in. The CMU mocap database circulates
 in two BVH namings with the same 31 joints: the cgspeed release (LeftUpLeg, LeftLeg, ...) and the
 ASF-style naming of the converted files in ../shared/data/human/bvh_cmu (LeftHip, LeftKnee, ...).
+Names are compared without their namespace (`base_name`): Mixamo writes `mixamorig:LeftUpLeg`
+(`mixamorig1:`, ... when a scene holds several characters, `mixamorig_` after some converters),
+Maya and MotionBuilder `Character1:Hips`.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -48,14 +52,29 @@ class Skeleton:
         return len(self.joint_names)
 
     def canonical_indices(self, joint_names: Sequence[str] | None = None) -> dict[str, int]:
-        """Role -> index into `joint_names` (default: this skeleton's own order)."""
-        index = {n: i for i, n in enumerate(joint_names if joint_names is not None else self.joint_names)}
+        """Role -> index into `joint_names` (default: this skeleton's own order), names compared
+        without their namespace."""
+        names = joint_names if joint_names is not None else self.joint_names
+        index = {base_name(n): i for i, n in reversed(list(enumerate(names)))}  # the first of a repeated name
         return {role: index[j] for role, j in self.canonical.items() if j in index}
+
+    def missing(self, joint_names: Sequence[str]) -> list[str]:
+        """The joints this skeleton gives a role to that `joint_names` lacks (namespaces ignored)."""
+        present = {base_name(n) for n in joint_names}
+        return [j for j in dict.fromkeys(self.canonical.values()) if j not in present]
 
     def matches(self, joint_names: Sequence[str]) -> bool:
         """True when every joint this skeleton gives a role to is among `joint_names`."""
-        present = set(joint_names)
-        return bool(self.canonical) and all(j in present for j in self.canonical.values())
+        return bool(self.canonical) and not self.missing(joint_names)
+
+
+_NAMESPACE = re.compile(r"^(?:.*:|mixamorig\d*_)")
+
+
+def base_name(name: str) -> str:
+    """A joint name without its namespace: `mixamorig:LeftUpLeg`, `mixamorig1:LeftUpLeg`,
+    `mixamorig_LeftUpLeg` and `Character1:LeftUpLeg` are all `LeftUpLeg`."""
+    return _NAMESPACE.sub("", name)
 
 
 def _sided(template: dict[str, str]) -> dict[str, str]:
@@ -169,16 +188,47 @@ LAFAN1 = Skeleton(
     description="Ubisoft LAFAN1 BVH (22 joints, 30 fps, centimetres, y up)",
 )  # fmt: skip
 
+MIXAMO = Skeleton(
+    name="mixamo",
+    joint_names=(
+        "Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "HeadTop_End",
+        "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+        "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+        "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", "LeftToe_End",
+        "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase", "RightToe_End",
+    ),
+    parents=(-1, 0, 1, 2, 3, 4, 5, 3, 7, 8, 9, 3, 11, 12, 13, 0, 15, 16, 17, 18, 0, 20, 21, 22, 23),
+    canonical=_sided(
+        {
+            # Spine2 is the chest: the neck and both shoulders branch from it.
+            "pelvis": "Hips", "spine": "Spine2", "neck": "Neck", "head": "Head",
+            "{side}_hip": "{Side}UpLeg", "{side}_knee": "{Side}Leg",
+            "{side}_ankle": "{Side}Foot", "{side}_foot": "{Side}ToeBase",
+            "{side}_shoulder": "{Side}Arm", "{side}_elbow": "{Side}ForeArm", "{side}_wrist": "{Side}Hand",
+        }
+    ),
+    description="Adobe Mixamo (mixamorig: names, 30 fps, centimetres, y up; fingers under the hands)",
+)  # fmt: skip
+
 # No two tables' role joints are all in the other's names (e.g. LAFAN1 has LeftToe and Spine2,
-# cgspeed LeftToeBase and Neck1), so a file matches at most one unless it mixes namings.
-SKELETONS: dict[str, Skeleton] = {s.name: s for s in (SMPL22, CMU_CGSPEED, CMU_ASF, LAFAN1)}
+# cgspeed LeftToeBase and Neck1, Mixamo LeftToeBase and Spine2 but no Neck1), so a file matches
+# at most one unless it mixes namings.
+SKELETONS: dict[str, Skeleton] = {s.name: s for s in (SMPL22, CMU_CGSPEED, CMU_ASF, LAFAN1, MIXAMO)}
 
 
 def identify_skeleton(joint_names: Sequence[str]) -> Skeleton | None:
-    """The known skeleton whose role joints are all among `joint_names` (the one sharing the most
-    names with it when several qualify), or None."""
-    present = set(joint_names)
+    """The known skeleton whose role joints are all among `joint_names` (namespaces ignored; the
+    one sharing the most names with it when several qualify), or None."""
+    present = {base_name(n) for n in joint_names}
     candidates = [s for s in SKELETONS.values() if s.matches(joint_names)]
     if not candidates:
         return None
     return max(candidates, key=lambda s: len(present & set(s.joint_names)))
+
+
+def closest_skeleton(joint_names: Sequence[str]) -> tuple[Skeleton, list[str]]:
+    """(the known skeleton missing the fewest of its role joints, those joints): for an error
+    message that says what a nearly recognised file lacks."""
+    present = {base_name(n) for n in joint_names}
+    best = min(SKELETONS.values(), key=lambda s: (len(s.missing(joint_names)), -len(present & set(s.joint_names))))
+    return best, best.missing(joint_names)
