@@ -36,6 +36,9 @@ def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
 
 
 def conj(q: np.ndarray) -> np.ndarray:
+    if q.dtype is _F64 and q.size == 4:  # one quaternion
+        w, x, y, z = q.ravel().tolist()
+        return np.array([w, -x, -y, -z]).reshape(q.shape)  # x * -1 == -x, signed zeros too
     return q * np.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
@@ -57,6 +60,43 @@ _MAT_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
 _MAT_DIAG = np.array([0, 4, 8])
 
 
+# One float64 quaternion (or one with one vector) is the loop's usual case; there the same formulas
+# run on Python floats, term by term in the order of the array versions: float64 +, - and * are the
+# same IEEE operations on either, so the results are the same bit for bit, at a fraction of the cost.
+_F64 = np.dtype(np.float64)
+
+
+def _one(values: list[float], a: np.ndarray, b: np.ndarray, last: int = 4) -> np.ndarray:
+    """The values with the array version's shape: a and b's leading dims broadcast, then `last`."""
+    lead = a.shape[:-1] if a.ndim >= b.ndim else b.shape[:-1]
+    return np.array(values).reshape(lead + (last,))
+
+
+def _mul_floats(a: list[float], b: list[float]) -> list[float]:
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return [
+        a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3,
+        a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+        a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1,
+        a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0,
+    ]
+
+
+def _rotate_floats(w: float, x: float, y: float, z: float, v0: float, v1: float, v2: float) -> list[float]:
+    """v rotated by (w, x, y, z): v + w t + u x t with t = 2 u x v, as `_rotate`."""
+    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+    return [v0 + w * t0 + (y * t2 - z * t1), v1 + w * t1 + (z * t0 - x * t2), v2 + w * t2 + (x * t1 - y * t0)]
+
+
+def _matrix_floats(w: float, x: float, y: float, z: float) -> list[float]:
+    return [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]  # fmt: skip
+
+
 def _products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 16): every a_i b_j, in one numpy call instead of sixteen."""
     p = a[..., :, None] * b[..., None, :]
@@ -64,7 +104,10 @@ def _products(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    p = _products(np.asarray(a), np.asarray(b))
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype is _F64 and b.dtype is _F64 and a.size == 4 and b.size == 4:
+        return _one(_mul_floats(a.ravel().tolist(), b.ravel().tolist()), a, b)
+    p = _products(a, b)
     rest = p.take(_MUL_REST, axis=-1) * _MUL_SIGN.astype(p.dtype, copy=False)  # (..., 3, 4)
     return p.take(_MUL_FIRST, axis=-1) + rest[..., 0, :] + rest[..., 1, :] + rest[..., 2, :]
 
@@ -83,20 +126,55 @@ def _rotate(w: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
     q, v = np.asarray(q), np.asarray(v)
+    if q.dtype is _F64 and v.dtype is _F64 and q.size == 4 and v.size == 3:
+        w, x, y, z = q.ravel().tolist()
+        return _one(_rotate_floats(w, x, y, z, *v.ravel().tolist()), q, v, 3)
     return _rotate(q[..., :1], q[..., 1:], v)
 
 
 def rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     q, v = np.asarray(q), np.asarray(v)
+    if q.dtype is _F64 and v.dtype is _F64 and q.size == 4 and v.size == 3:
+        # _rotate_floats(w, -x, -y, -z, v) written out: this runs several times per policy step
+        w, x, y, z = q.ravel().tolist()
+        x, y, z = -x, -y, -z
+        v0, v1, v2 = v.ravel().tolist()
+        t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+        out = np.array(
+            [v0 + w * t0 + (y * t2 - z * t1), v1 + w * t1 + (z * t0 - x * t2), v2 + w * t2 + (x * t1 - y * t0)]
+        )
+        return out if q.ndim == 1 and v.ndim == 1 else out.reshape((q if q.ndim >= v.ndim else v).shape[:-1] + (3,))
     return _rotate(q[..., :1], -q[..., 1:], v)  # the conjugate, as conj(q) computes it
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q)
+    if q.dtype is _F64 and q.size == 4:
+        return np.array(_matrix_floats(*q.ravel().tolist())).reshape(q.shape[:-1] + (3, 3))
     p = _products(q, q)
     m = 2 * (p.take(_MAT_A, axis=-1) + p.take(_MAT_B, axis=-1) * _MAT_SIGN.astype(p.dtype, copy=False))
     m[..., _MAT_DIAG] = 1 - m[..., _MAT_DIAG]
     return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def relative_rot6d(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 6): the first two columns, row by row, of the rotation conj(a)·b (b in a's frame), as
+    to_matrix(mul(conj(a), b))[..., :, :2] computes them."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype is _F64 and b.dtype is _F64 and a.size == 4 and b.size == 4:
+        # _matrix_floats(*_mul_floats(conj(a), b)), columns 0 and 1, written out (once per step)
+        a0, a1, a2, a3 = a.ravel().tolist()
+        a1, a2, a3 = -a1, -a2, -a3
+        b0, b1, b2, b3 = b.ravel().tolist()
+        w = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        x = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        y = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        z = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+        out = np.array([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * y + w * z),
+                        1 - 2 * (x * x + z * z), 2 * (x * z - w * y), 2 * (y * z + w * x)])  # fmt: skip
+        return out if a.ndim == 1 and b.ndim == 1 else out.reshape((a if a.ndim >= b.ndim else b).shape[:-1] + (6,))
+    m = to_matrix(mul(conj(a), b))[..., :, :2]
+    return m.reshape(m.shape[:-2] + (6,))
 
 
 def from_euler_xyz(roll, pitch, yaw) -> np.ndarray:
@@ -131,7 +209,13 @@ def _roll_pitch(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def roll_pitch(q: np.ndarray) -> np.ndarray:
     """(..., 2): roll and pitch of `to_euler_xyz`, side by side (the yaw is not computed)."""
-    roll, pitch = _roll_pitch(np.asarray(q))
+    q = np.asarray(q)
+    if q.dtype is _F64 and q.shape == (4,):  # the IMU's: the arithmetic on floats, the same ufuncs after
+        w, x, y, z = q.tolist()
+        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = np.arcsin(min(max(2 * (w * y - z * x), -1.0), 1.0))  # NaN passes through either way
+        return np.array([roll, pitch])
+    roll, pitch = _roll_pitch(q)
     out = np.empty(np.shape(roll) + (2,), dtype=np.result_type(roll))
     out[..., 0], out[..., 1] = roll, pitch
     return out

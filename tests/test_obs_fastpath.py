@@ -8,6 +8,9 @@ exactly, bit for bit, what the plain definition gives: random specs and states b
 
 from __future__ import annotations
 
+import json
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 from runtime_helpers import walking_motion
@@ -226,6 +229,16 @@ def test_random_specs_match_plain_evaluation(reference):
         _compare(_random_spec(rng), reference, rng)
 
 
+def test_specs_of_terms_only_match_plain_evaluation(reference):
+    """Specs of distinct plain terms are built by one concatenation instead of writers."""
+    rng = np.random.default_rng(13)
+    for _ in range(40):
+        terms = [_random_term(rng, ["robot", "reference"][rng.integers(2)]) for _ in range(rng.integers(1, 9))]
+        spec = ObsSpec("terms", list({json.dumps(asdict(t), sort_keys=True): t for t in terms}.values()))
+        assert ObsBuilder(spec, NJ, NJ)._values is not None
+        _compare(spec, reference, rng)
+
+
 @pytest.mark.parametrize("name", sorted(BUILTIN_SPECS))
 def test_builtin_specs_match_plain_evaluation(name, reference):
     _compare(BUILTIN_SPECS[name], reference, np.random.default_rng(3), steps=30, prefetch=True)
@@ -333,6 +346,12 @@ def test_quaternion_helpers_are_the_textbook_formulas(dtype, shape):
     heading = np.broadcast_to(quat.conj(q)[..., None, :], shape + (9, 4))
     _same(quat.rotate_inv(q[..., None, :], bodies), _rotate(heading, bodies))
     _same(quat.to_matrix(q), _to_matrix(q))
+    conj = np.array([1.0, -1.0, -1.0, -1.0], dtype=dtype)
+    _same(quat.conj(q), q * conj)
+    _same(quat.relative_rot6d(q, p), _to_matrix(_mul(q * conj, p))[..., :, :2].reshape(shape + (6,)))
+    ones = np.broadcast_to(one * conj, p.shape)  # one quaternion against many: it broadcasts
+    _same(quat.relative_rot6d(one, p), _to_matrix(_mul(ones, p))[..., :, :2].reshape(shape + (6,)))
+    _same(quat.rotate_inv(one, v), _rotate(np.broadcast_to(one * conj, shape + (4,)), v))
     _same(quat.roll_pitch(q), _roll_pitch(q))
     _same(np.stack(quat.to_euler_xyz(q)[:2], axis=-1), _roll_pitch(q))
     half = quat.yaw(q) / 2

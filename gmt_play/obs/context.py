@@ -17,9 +17,11 @@ _STATE_FIELDS = [f.name for f in fields(MotionState)]
 class Reference(Protocol):
     """A reference motion the policy tracks, sampled at arbitrary times (seconds).
 
-    Optional: `loop` (time wraps modulo the duration; otherwise it is clamped to the clip), and
+    Optional: `loop` (time wraps modulo the duration; otherwise it is clamped to the clip),
     `body_poses(bodies, times)`, all named bodies in one query ((H, B, 3), (H, B, 4)); without it
-    `body_pose` is asked body by body.
+    `body_pose` is asked body by body; and `elementwise = True` when `state` answers each time alone,
+    bit for bit as a query of that time by itself would, and never changes (a clip, not a live
+    stream): the loop then queries many steps ahead in one call.
     """
 
     duration: float
@@ -38,6 +40,27 @@ def _positions(names: tuple[str, ...], wanted: tuple[str, ...]) -> np.ndarray:
     if missing:
         raise ValueError(f"joints {missing} are not among the observation joints {list(names)}")
     return np.array([names.index(n) for n in wanted], dtype=np.intp)
+
+
+def prefetch_union(offset_tuples) -> tuple[int, ...]:
+    """The offsets one `prefetch` query covers: every offset of the tuples, sorted."""
+    return _prefetch_plan(tuple(o for o in dict.fromkeys(offset_tuples) if o))[0]
+
+
+@lru_cache(maxsize=256)
+def _prefetch_plan(wanted: tuple[tuple[int, ...], ...]) -> tuple[tuple[int, ...], list]:
+    """The union of the offsets, and where each tuple's rows sit in a query over it (cached: a spec
+    asks the same tuples every step)."""
+    union = tuple(sorted(set().union(*wanted)))
+    row = {o: i for i, o in enumerate(union)}
+    picks = []
+    for offsets in wanted:
+        rows = [row[o] for o in offsets]
+        first = rows[0]
+        # Consecutive rows (the usual sorted offsets) as a slice: views, no copies.
+        pick = slice(first, first + len(rows)) if rows == list(range(first, first + len(rows))) else rows
+        picks.append((offsets, pick))
+    return union, picks
 
 
 @dataclass
@@ -76,39 +99,53 @@ class ObsContext:
         return self.reference
 
     def _times(self, offsets: tuple[int, ...]) -> np.ndarray:
-        return self.time + self.control_dt * np.asarray(offsets, dtype=np.float64)
+        """time + control_dt * offsets (float64), on floats: the same two operations per entry. Kept
+        per step: the state and the body poses of the same offsets ask for the same times."""
+        key = ("times", offsets)
+        times = self._ref_cache.get(key)
+        if times is None:
+            t, dt = float(self.time), float(self.control_dt)
+            if len(offsets) == 1:  # the usual single offset, without a comprehension's call
+                times = np.array([t + dt * float(offsets[0])])
+            else:
+                times = np.array([t + dt * float(o) for o in offsets], dtype=np.float64)
+            self._ref_cache[key] = times
+        return times
 
     def ref_state(self, offsets: tuple[int, ...]) -> MotionState:
         """Reference at time + dt*k for each offset k (policy steps), cached per step."""
-        ref = self._reference()
-        if offsets not in self._ref_cache:
-            self._ref_cache[offsets] = ref.state(self._times(offsets))
-        return self._ref_cache[offsets]
+        s = self._ref_cache.get(offsets)
+        if s is None:
+            ref = self.reference if self.reference is not None else self._reference()  # (the latter raises)
+            s = self._ref_cache[offsets] = ref.state(self._times(offsets))
+        return s
 
-    def prefetch(self, offset_tuples: list[tuple[int, ...]]) -> None:
+    def prefetch(self, offset_tuples: list[tuple[int, ...]], state: MotionState | None = None, row: int = 0) -> None:
         """Fill the `ref_state` cache for several offset tuples with a single reference query.
 
         A reference is sampled time by time, so one query over all the offsets gives each tuple
-        exactly the states of its own query; a query costs mostly per call, not per time.
+        exactly the states of its own query; a query costs mostly per call, not per time. `state`:
+        a query the caller already has, holding this step's `prefetch_union(offset_tuples)` from
+        `row` on.
         """
         wanted = [o for o in dict.fromkeys(offset_tuples) if o and o not in self._ref_cache]
         if self.reference is None or len(wanted) < 2:
             return  # nothing to share: ref_state queries on demand
-        union = sorted(set().union(*wanted))
-        state = self.reference.state(self.time + self.control_dt * np.asarray(union, dtype=np.float64))
-        row = {o: i for i, o in enumerate(union)}
-        for offsets in wanted:
-            rows = [row[o] for o in offsets]
-            first = rows[0]
-            # Consecutive rows (the usual sorted offsets) as a slice: views, no copies.
-            pick = slice(first, first + len(rows)) if rows == list(range(first, first + len(rows))) else rows
+        union, picks = _prefetch_plan(tuple(wanted))
+        if state is None:
+            state, row = self.reference.state(self.time + self.control_dt * np.asarray(union, dtype=np.float64)), 0
+        for offsets, pick in picks:
+            if row:
+                pick = slice(pick.start + row, pick.stop + row) if type(pick) is slice else [r + row for r in pick]
             self._ref_cache[offsets] = MotionState(**{f: getattr(state, f)[pick] for f in _STATE_FIELDS})
 
     def ref_body_pose(self, body: str, offsets: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         key = ("body", body, offsets)
-        if key not in self._ref_cache:
-            self._ref_cache[key] = self._reference().body_pose(body, self._times(offsets))
-        return self._ref_cache[key]
+        pose = self._ref_cache.get(key)
+        if pose is None:
+            ref = self.reference if self.reference is not None else self._reference()
+            pose = self._ref_cache[key] = ref.body_pose(body, self._times(offsets))
+        return pose
 
     def ref_body_poses(self, bodies: Sequence[str], offsets: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
         """Reference world positions (H, B, 3) and quaternions (H, B, 4) of named bodies."""

@@ -25,6 +25,7 @@ The same term may appear any number of times.
 from __future__ import annotations
 
 import copy
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -177,9 +178,21 @@ def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray)
     # float64 bounds: a float32 term (last_action) is clipped as the float64 value the spec defines
     lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
     shape = dst.shape
+    if offsets is not None:
+        params["offsets"] = offsets
+
+    if comps is None and lo is None and scale is None:
+        # The common plain term: its value as it is (one call per step, so no per-call branching).
+        def write(ctx: ObsContext) -> None:
+            v = fn(ctx, **params)
+            if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
+                v = np.asarray(v, dtype=np.float64)
+            dst[...] = v if v.shape == shape else v.reshape(shape)
+
+        return write
 
     def write(ctx: ObsContext) -> None:
-        v = fn(ctx, **params) if offsets is None else fn(ctx, offsets=offsets, **params)
+        v = fn(ctx, **params)
         if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
             v = np.asarray(v, dtype=np.float64)
         if comps is not None:
@@ -188,9 +201,39 @@ def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray)
             v = np.minimum(np.maximum(v, lo), hi)  # np.clip, minus its wrapper
         if scale is not None:
             v = v * scale
-        dst[...] = v.reshape(shape)
+        dst[...] = v if v.shape == shape else v.reshape(shape)
 
     return write
+
+
+def _term_value(ts: TermSpec, offsets: tuple[int, ...] | None) -> Callable[[ObsContext], np.ndarray]:
+    """`_term_writer`'s value for a spec built by one concatenation (which flattens each value and
+    stores it as float32, rounding as the writer's store does): the same arithmetic."""
+    fn = TERMS[ts.term].fn
+    params = dict(ts.params)
+    comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
+    scale = None if np.ndim(ts.scale) == 0 and float(ts.scale) == 1.0 else np.asarray(ts.scale, dtype=np.float64)
+    lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
+    if offsets is not None:
+        params["offsets"] = offsets
+    if comps is None and lo is None and scale is None:
+        # The term's output as it is. The concatenation converts what is not a float array as the
+        # writer does (any value float64 holds exactly rounds to the same float32 either way).
+        return functools.partial(fn, **params)
+
+    def value(ctx: ObsContext) -> np.ndarray:
+        v = fn(ctx, **params)
+        if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
+            v = np.asarray(v, dtype=np.float64)
+        if comps is not None:
+            v = v.take(comps, axis=-1)
+        if lo is not None:
+            v = np.minimum(np.maximum(v, lo), hi)
+        if scale is not None:
+            v = v * scale
+        return v
+
+    return value
 
 
 def _copy_writer(src: np.ndarray, dst: np.ndarray) -> Writer:
@@ -320,6 +363,16 @@ class ObsBuilder:
         self.robot_bodies: list[str] = list(bodies)
         self._emit = [h for h in self._history if not h.idle]
         self._pending = False
+        # A spec of plain terms only (no groups, histories or shared terms, so nothing reads the
+        # output buffer back) is built by one concatenation of the values: one store instead of one
+        # per term.
+        self._values = None
+        if all(isinstance(it, TermSpec) for it in spec.items) and len(self._writers) == len(spec.items):
+            keys = [_term_key(it, None) for it in spec.items]
+            if None not in keys and len(set(keys)) == len(keys):
+                self._values = [
+                    _term_value(it, (0,) if TERMS[it.term].kind == "reference" else None) for it in spec.items
+                ]
 
     def _columns(self, items: list[TermSpec | ReferenceGroup]) -> list[tuple[int, int]]:
         """Where each item of a group sits within one record."""
@@ -362,6 +415,9 @@ class ObsBuilder:
 
     def build(self, ctx: ObsContext) -> np.ndarray:
         """The observation for this step. Call `commit()` after the policy has run."""
+        if self._values is not None:
+            self._pending = True
+            return np.concatenate([value(ctx) for value in self._values], axis=None, out=self._out).copy()
         for write in self._writers:
             write(ctx)
         for h in self._emit:

@@ -239,7 +239,7 @@ def robot_body_pos_b(ctx: ObsContext, bodies: list[str], anchor: str = "torso_li
 def robot_body_ori_b(ctx: ObsContext, bodies: list[str], anchor: str = "torso_link", frame: str = "body") -> np.ndarray:
     _, q = ctx.robot_bodies(bodies)
     _, a_q = ctx.robot_body(anchor)
-    return _rot6d(quat.mul(quat.conj(_frame_quat(a_q, frame)), q)).ravel()
+    return quat.relative_rot6d(_frame_quat(a_q, frame), q).ravel()
 
 
 # --- reference motion --------------------------------------------------------------------------
@@ -278,17 +278,17 @@ def ref_root_lin_vel_heading(ctx: ObsContext, offsets=(0,)) -> np.ndarray:
 @term("reference", _j, "reference joint positions, rad (observation joint order); `joints` = [names] picks them",
       aka="BeyondMimic `command` (first half), GMT mimic `dof_pos`")  # fmt: skip
 def ref_joint_pos(ctx: ObsContext, offsets=(0,), joints: list[str] | None = None) -> np.ndarray:
-    cols = ctx.ref_joint_cols(joints)
+    cols = ctx.ref_joint_index if not joints else ctx.ref_joint_cols(joints)
     q = ctx.ref_state(offsets).joint_pos
-    return q if cols is None else q[:, cols]
+    return q if cols is None else q.take(cols, axis=1)  # q[:, cols], at a third of its cost
 
 
 @term("reference", _j, "reference joint velocities, rad/s (observation joint order); `joints` = [names] picks them",
       aka="BeyondMimic `command` (second half)")  # fmt: skip
 def ref_joint_vel(ctx: ObsContext, offsets=(0,), joints: list[str] | None = None) -> np.ndarray:
-    cols = ctx.ref_joint_cols(joints)
+    cols = ctx.ref_joint_index if not joints else ctx.ref_joint_cols(joints)
     v = ctx.ref_state(offsets).joint_vel
-    return v if cols is None else v[:, cols]
+    return v if cols is None else v.take(cols, axis=1)
 
 
 @term("reference", 27, "reference key bodies relative to its root, heading frame (9 x 3), m")
@@ -330,8 +330,7 @@ def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link",
 def motion_anchor_ori_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", frame: str = "body") -> np.ndarray:
     _, ref_q = ctx.ref_body_pose(body, offsets)
     _, q = ctx.robot_body(body)
-    rel = quat.mul(quat.conj(_frame_quat(q, frame)), ref_q)  # conj(q) broadcasts over the offsets
-    return quat.to_matrix(rel)[..., :, :2].reshape(len(offsets), 6)
+    return quat.relative_rot6d(_frame_quat(q, frame), ref_q).reshape(len(offsets), 6)  # q broadcasts
 
 
 @term("reference", 4, "orientation of the reference `body` relative to the robot's same body (or its heading), "
@@ -379,7 +378,7 @@ def motion_body_ori_b(ctx: ObsContext, bodies: list[str], offsets=(0,), anchor: 
                       frame: str = "body", aligned: bool = False) -> np.ndarray:  # fmt: skip
     _, ref_q = _reference_bodies(ctx, bodies, offsets, anchor, aligned)
     _, a_q = ctx.robot_body(anchor)
-    return _rot6d(quat.mul(quat.conj(_frame_quat(a_q, frame)), ref_q)).reshape(len(offsets), -1)
+    return quat.relative_rot6d(_frame_quat(a_q, frame), ref_q).reshape(len(offsets), -1)
 
 
 @term("reference", _per_body(3), "reference `bodies` relative to the reference's own `anchor` (default pelvis), in "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +40,45 @@ class OnnxPolicy:
             raise ValueError(f"{self.path}: gating output {self.gating_name!r} not among outputs {self.output_names}")
         self._obs = np.zeros((1, self.input_size), dtype=np.float32)
         self._time = np.zeros((1, 1), dtype=np.float32)
+        self._binding: tuple | None = None  # (names, binding, outputs), for the current gating_name
+
+    def _bound(self, names: list[str]):
+        """An IOBinding over preallocated numpy buffers: the per-step call skips `run`'s feed checks and
+        conversions and the output allocation (same kernels, same results). CPU sessions only, with
+        fixed output shapes; None otherwise."""
+        if self._binding is not None and self._binding[0] == names:
+            return self._binding
+        self._binding = (names, None, None)
+        if self.session.get_providers() != ["CPUExecutionProvider"]:
+            return self._binding
+        types = {"tensor(float)": np.float32, "tensor(double)": np.float64}
+        outputs = {o.name: o for o in self.session.get_outputs()}
+        inputs = {i.name: i for i in self.session.get_inputs()}
+        if inputs[self.obs_name].type != "tensor(float)" or (
+            self.time_input and inputs[self.time_input].type != "tensor(float)"
+        ):
+            return self._binding
+        bufs = []
+        for n in names:
+            o = outputs[n]
+            shape = [1 if not isinstance(k, int) else k for k in o.shape[:1]] + list(o.shape[1:])
+            if o.type not in types or not all(isinstance(k, int) for k in shape) or shape[0] != 1:
+                return self._binding
+            bufs.append(np.zeros(shape, dtype=types[o.type]))
+        binding = self.session.io_binding()
+        binding.bind_cpu_input(self.obs_name, self._obs)
+        if self.time_input:
+            binding.bind_cpu_input(self.time_input, self._time)
+        for n, b in zip(names, bufs):
+            binding.bind_output(n, "cpu", 0, b.dtype, list(b.shape), b.ctypes.data)
+        # The session's own call under run_with_iobinding, minus its WebGPU graph-capture bookkeeping.
+        sess = getattr(self.session, "_sess", None)
+        if hasattr(sess, "run_with_iobinding") and hasattr(binding, "_iobinding"):
+            call = functools.partial(sess.run_with_iobinding, binding._iobinding, None)
+        else:  # pragma: no cover - other onnxruntime layouts
+            call = functools.partial(self.session.run_with_iobinding, binding)
+        self._binding = (names, call, bufs)
+        return self._binding
 
     @property
     def providers(self) -> list[str]:
@@ -54,5 +94,14 @@ class OnnxPolicy:
 
     def __call__(self, obs: np.ndarray, time_step: int | None = None) -> PolicyOutput:
         names = [self.action_name] + ([self.gating_name] if self.gating_name else [])
-        out = self.run_outputs(names, obs, time_step)
+        kept = self._binding
+        _, run, bufs = kept if kept is not None and kept[0] == names else self._bound(names)
+        if run is None:
+            out = self.run_outputs(names, obs, time_step)
+        else:  # the bound inputs are these buffers: fill them, run
+            self._obs[0] = obs
+            if self.time_input:
+                self._time[0, 0] = 0 if time_step is None else time_step
+            run()
+            out = bufs
         return PolicyOutput(actions=out[0][0].copy(), gating=out[1][0].copy() if self.gating_name else None)

@@ -15,6 +15,11 @@ import numpy as np
 from gmt_play.robot import g1_data as g1
 from gmt_play.robot.mjcf import VARIANTS, ModelOptions, build_mjcf
 
+try:  # what np.einsum calls when not optimising, without its Python-level dispatch
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    _einsum = np.einsum
+
 
 class RobotModelError(ValueError):
     """An MJCF that cannot serve as the G1 (missing joints, no free base, ...)."""
@@ -50,8 +55,13 @@ class Robot:
 
     def key_body_positions(self, data: mujoco.MjData) -> np.ndarray:
         """(K, 3) world positions of the key bodies after mj_kinematics / mj_forward."""
-        rot = data.xmat[self.key_body_ids].reshape(-1, 3, 3)
-        return data.xpos[self.key_body_ids] + np.einsum("kij,kj->ki", rot, self.key_body_offsets)
+        return self.key_body_positions_of(data.xpos, data.xmat)
+
+    def key_body_positions_of(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        """key_body_positions from the data's xpos (nbody, 3) and xmat (nbody, 9)."""
+        # take: the rows fancy indexing gives, at half its cost (this runs once per policy step)
+        rot = xmat.take(self.key_body_ids, axis=0).reshape(-1, 3, 3)
+        return xpos.take(self.key_body_ids, axis=0) + _einsum("kij,kj->ki", rot, self.key_body_offsets)
 
     def set_qpos(self, data: mujoco.MjData, root_pos, root_quat_wxyz, joint_pos) -> None:
         data.qpos[:3] = root_pos

@@ -30,9 +30,20 @@ class ImuReader:
         self.vel = _sensor_adr(model, VEL_NAMES)
         self._vel6 = np.zeros(6)
         self._q = np.zeros(4)
+        # All three as sensors: one copy of the span that holds them, and views of it.
+        self._span = None
+        if self.quat is not None and self.gyro is not None and self.vel is not None:
+            lo = min(self.quat.start, self.gyro.start, self.vel.start)
+            hi = max(self.quat.stop, self.gyro.stop, self.vel.stop)
+            self._span = (slice(int(lo), int(hi)),
+                          *(slice(int(s.start - lo), int(s.stop - lo)) for s in (self.quat, self.gyro, self.vel)))  # fmt: skip
 
     def read(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(quat wxyz world, gyro in site frame, linear velocity in site frame)."""
+        if self._span is not None:
+            span, q, g, v = self._span
+            c = data.sensordata[span].copy()
+            return c[q], c[g], c[v]  # views of one copy
         if self.quat is not None:
             q = data.sensordata[self.quat].copy()
         else:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import mujoco
 import numpy as np
@@ -11,6 +11,9 @@ from gmt_play import quat
 from gmt_play.motion.library import MotionLib, MotionState
 from gmt_play.motion.motion import Motion, to_dof
 from gmt_play.robot.robot import Robot
+
+_STATE_FIELDS = [f.name for f in fields(MotionState)]
+_F64 = np.dtype(np.float64)
 
 
 def body_tables(robot: Robot, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
@@ -33,6 +36,9 @@ class LibReference:
     the library's robot, computed on first use and blended like the key bodies: positions linearly,
     orientations by slerp, between the two frames around each time.
     """
+
+    # state(times) answers each time alone and never changes: the loop may query steps ahead at once.
+    elementwise = True
 
     def __init__(self, lib: MotionLib, clip: int = 0, loop: bool = True):
         self.lib, self.clip, self.loop = lib, clip, loop
@@ -74,6 +80,8 @@ class LibReference:
 class BakedReference:
     """The motion inside an mjlab/BeyondMimic ONNX file, one frame per policy step, clamped at the end."""
 
+    elementwise = True  # as LibReference's
+
     def __init__(self, frames: dict[str, np.ndarray], body_names: list[str], control_dt: float, robot: Robot):
         self.frames = {k: np.asarray(v, dtype=np.float64) for k, v in frames.items()}
         self.body_names = list(body_names)
@@ -93,12 +101,43 @@ class BakedReference:
         )
         self._lib = MotionLib([self.motion], robot, dtype=np.float64)
         self._root = root
+        # Every frame's state from one query, for the loop's one-time queries: a query computes time
+        # by time, so row k is what a query of frame k alone gives (a test compares every frame).
+        self._table = self._state(np.arange(n, dtype=np.int64))
+        for f in _STATE_FIELDS:  # shared by every query of one time from now on: read only
+            getattr(self._table, f).flags.writeable = False
+        # frame -> state (views of the table), (body, frame) -> pose: read only (observation terms
+        # never write to their inputs)
+        self._memo: dict = {}
 
     def frame(self, times: np.ndarray) -> np.ndarray:
-        return np.clip(np.rint(np.asarray(times) / self.control_dt).astype(np.int64), 0, self.num_frames - 1)
+        f = np.rint(np.asarray(times) / self.control_dt).astype(np.int64)
+        return np.minimum(np.maximum(f, 0), self.num_frames - 1)  # np.clip, minus its wrapper
+
+    def _one_frame(self, times) -> int | None:
+        """`frame(times)[0]` for one float64 time, on floats (round() rounds half to even, as np.rint);
+        None for anything else."""
+        if type(times) is not np.ndarray or times.shape != (1,) or times.dtype is not _F64:
+            return None
+        x = times.item() / self.control_dt
+        if not -4e18 < x < 4e18:  # beyond int64 (or NaN): the array version's conversion decides
+            return None
+        k = round(x)
+        return 0 if k < 0 else k if k < self.num_frames else self.num_frames - 1
 
     def state(self, times: np.ndarray) -> MotionState:
-        f = self.frame(times)
+        """The state at each time's frame; a query of one time (the loop's, once per step) reads its
+        frame's row of the table."""
+        k = self._one_frame(times)
+        if k is None:
+            return self._state(self.frame(times))
+        s = self._memo.get(k)
+        if s is None:
+            t = self._table
+            s = self._memo[k] = MotionState(**{f: getattr(t, f)[k : k + 1] for f in _STATE_FIELDS})
+        return s
+
+    def _state(self, f: np.ndarray) -> MotionState:
         s = self._lib.query(np.zeros(f.shape, dtype=np.int64), f * self.control_dt, loop=False)
         # The policy was trained on the file's own velocities, not re-derived ones.
         return replace(
@@ -109,11 +148,19 @@ class BakedReference:
         )
 
     def body_pose(self, body: str, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = self._one_frame(times)
+        if k is not None and (body, k) in self._memo:
+            return self._memo[body, k]
         if body not in self.body_names:
             raise ValueError(f"baked reference has no body {body!r}; it has {self.body_names}")
         i = self.body_names.index(body)
         f = self.frame(times)
-        return self.frames["body_pos_w"][f, i], self.frames["body_quat_w"][f, i]
+        pose = self.frames["body_pos_w"][f, i], self.frames["body_quat_w"][f, i]
+        if k is not None:
+            for a in pose:  # kept and shared: read only
+                a.flags.writeable = False
+            self._memo[body, k] = pose
+        return pose
 
     def body_poses(self, bodies, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         missing = [b for b in bodies if b not in self.body_names]
