@@ -1,8 +1,7 @@
 """The product speaks of the software, never of how it was made.
 
-Every text file git knows about (tracked, or new and not ignored) is searched for work-history
-wording: work periods ("sitting", "session 3", "sessions 6-8", "session-5"), and references to the
-tickets the work came from ("the issue", "issue 6", "(issue ...", "the learning issue's"). In the
+Every text file git knows about (tracked, or new and not ignored) is searched for the patterns in
+HISTORY below: numbered work periods and references to tracker tickets. In the
 playground "session" means a browser session and is allowed on its own, as is a flag such as
 `--max-sessions 4`. Results and their history belong in model cards (policies/*.md) and in dated
 reports under docs/experiments/, written as reports.
