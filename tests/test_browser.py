@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from readiness import READY_CEILING_S, wait_ready
 from runtime_helpers import walking_motion
 
 REPO = Path(__file__).resolve().parents[1]
@@ -32,6 +33,7 @@ CHROMIUM_ARGS = [
 ]  # fmt: skip
 EXPERTS = 3
 TIMEOUT_MS = 60_000
+START_MS = int(READY_CEILING_S * 1000)  # what starts a process or a software-WebGL view: see readiness
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -69,17 +71,19 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_healthy(url: str, proc: subprocess.Popen, log: Path, timeout: float = 90.0) -> dict:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"gmt-play serve exited with {proc.returncode}:\n{log.read_text()[-3000:]}")
+def _wait_healthy(url: str, proc: subprocess.Popen, log: Path, ceiling: float = READY_CEILING_S) -> dict:
+    """The server's health, once it answers: waited for while its process runs (a loaded machine
+    takes minutes to start it), failing at once when it exits."""
+
+    def health() -> dict | None:
         try:
-            with urllib.request.urlopen(url + "api/health", timeout=2) as r:
+            with urllib.request.urlopen(url + "api/health", timeout=5) as r:
                 return json.load(r)
         except OSError:
-            time.sleep(0.3)
-    pytest.fail(f"gmt-play serve did not answer within {timeout:.0f} s:\n{log.read_text()[-3000:]}")
+            return None
+
+    return wait_ready(health, lambda: proc.poll() is None, "gmt-play serve", ceiling, every=0.3,
+                      output=lambda: log.read_text(errors="replace"))  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +130,8 @@ def page(browser, server):
     errors: list[str] = []
     pg.on("pageerror", lambda err: errors.append(str(err)))
     pg.goto(server["url"], wait_until="domcontentloaded")
-    pg.wait_for_function("document.getElementById('mode').textContent === 'sim'")
+    # The page's session starts a process: a start-up, given the start-up ceiling.
+    pg.wait_for_function("document.getElementById('mode').textContent === 'sim'", timeout=START_MS)
     pg.wait_for_function("document.querySelectorAll('#motion-select option').length >= 7")
     yield pg
     context.close()
@@ -202,7 +207,7 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
     assert page.locator("#banner").is_hidden()  # a policy is installed: no "no policy" banner
 
     # The 3D view: the viser client inside the iframe has made its WebGL canvas.
-    page.frame_locator("#view").locator("canvas[data-engine]").wait_for(timeout=90_000)
+    page.frame_locator("#view").locator("canvas[data-engine]").wait_for(timeout=START_MS)
 
     _hide_viser_notifications(page)
 

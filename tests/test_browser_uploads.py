@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import SHARED
-from test_browser import CHROMIUM_ARGS, POLL_MS, TIMEOUT_MS, _free_port, _motion_id, _text, _wait_healthy
+from test_browser import CHROMIUM_ARGS, POLL_MS, START_MS, TIMEOUT_MS, _free_port, _motion_id, _text, _wait_healthy
 
 from gmt_play.motion.formats.native import read_native
 from gmt_play.retarget.synthetic_human import humanml3d_bytes, mdm_results_bytes
@@ -52,7 +52,7 @@ def served(tmp_path_factory):
             errors: list[str] = []
             page.on("pageerror", lambda err: errors.append(str(err)))
             page.goto(url, wait_until="domcontentloaded")
-            page.wait_for_function("document.getElementById('mode').textContent === 'sim'")
+            page.wait_for_function("document.getElementById('mode').textContent === 'sim'", timeout=START_MS)
             # Every text the upload status line shows, to see the progress that passed.
             page.evaluate("""() => {
                 window.__statuses = [];

@@ -67,6 +67,7 @@ def test_learner_benchmark_prints_json_for_teacher_and_student():
         ["benchmarks/bench_sim.py", "--steps", "50"],
         ["benchmarks/bench_playground.py", "--seconds", "2"],
         ["benchmarks/bench_upload.py", "--seconds", "3"],
+        ["benchmarks/bench_hostile.py", "--no-faults"],
     ],
     ids=lambda c: Path(c[0]).stem,
 )

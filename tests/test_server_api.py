@@ -244,12 +244,18 @@ def test_token_access(tmp_path):
                 pass
 
 
-def test_serve_refuses_nothing_silently_on_public_hosts(capsys, monkeypatch):
+def test_serve_refuses_nothing_silently_on_public_hosts(capsys, monkeypatch, tmp_path):
     """`serve` on a public host prints a token; --no-auth is needed to go without one."""
+    import tempfile
+
     import gmt_play.server.cli as serve_cli
 
     seen = {}
     monkeypatch.setattr("uvicorn.run", lambda app, **kw: seen.update(app=app, **kw))
+    # serve makes its data folder (the default one: here under tmp_path) and moves $TMPDIR into it
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "tempdir", None)
     from gmt_play.cli import main
 
     assert main(["serve", "--host", "0.0.0.0", "--port", "8123"]) == 0

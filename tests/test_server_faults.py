@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from readiness import wait_ready
 from server_helpers import gating_policy, raising_policy
 from starlette.websockets import WebSocketDisconnect
 
@@ -97,7 +98,7 @@ def _serve(app) -> tuple[object, int, threading.Thread]:
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
-    assert wait_for(lambda: server.started, 20), "uvicorn did not start"
+    wait_ready(lambda: server.started, thread.is_alive, "uvicorn")  # while it runs: a loaded machine is slow
     return server, port, thread
 
 
@@ -309,6 +310,51 @@ def test_a_hung_session_process_gives_503_with_the_reason_and_is_stopped(tmp_pat
                 os.kill(process.pid, signal.SIGKILL)
 
 
+def test_a_session_process_answers_queries_while_a_command_runs(monkeypatch):
+    """A policy switch can take a minute (it may import torch): the worker's loop still answers
+    state queries meanwhile, so the API does not take the process for hung; commands keep their
+    order."""
+    import multiprocessing
+    import types
+
+    from gmt_play.server import session as session_module
+    from gmt_play.server import worker
+
+    release, ran = threading.Event(), []
+
+    class SlowSession:  # what the worker needs of a PlaygroundSession
+        def __init__(self, *args, **kwargs):
+            self.scene = types.SimpleNamespace(num_clients=lambda: 0)
+
+        def state(self) -> dict:
+            return {"ran": list(ran)}
+
+        def command(self, action: str, **args) -> None:
+            if action == "policy":
+                release.wait(30)
+            ran.append(action)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(session_module, "PlaygroundSession", SlowSession)
+    api, child = multiprocessing.Pipe()
+    loop = threading.Thread(target=worker._worker_main, args=(child, "a" * 32, "m", None, {}, 0, True, 1), daemon=True)
+    loop.start()
+    assert api.poll(10) and api.recv()[0] == "started"
+    api.send(("cmd", 1, "policy", {"policy_id": None}, None))
+    api.send(("cmd", 2, "speed", {"value": 1.0}, None))
+    api.send(("cmd", 3, "state", {}, None))
+    assert api.poll(10)
+    assert api.recv() == ("ack", 3, None, {"ran": [], "view_clients": 0})  # while the switch runs
+    release.set()
+    assert [api.recv()[1] for _ in range(2)] == [1, 2] and ran == ["policy", "speed"]
+    api.send(("cmd", 4, "close", {}, None))
+    assert api.recv()[:2] == ("ack", 4)
+    loop.join(10)
+    assert not loop.is_alive()
+
+
 # -- 4. control values -------------------------------------------------------------------------------
 
 
@@ -499,6 +545,10 @@ def test_start_up_reports_skipped_files_and_removes_orphaned_upload_folders(tmp_
 
     seen = {}
     monkeypatch.setattr("uvicorn.run", lambda app, **kw: seen.update(app=app, **kw))
+    import tempfile
+
+    monkeypatch.setenv("TMPDIR", str(tmp_path))  # serve moves it: restored after the test
+    monkeypatch.setattr(tempfile, "tempdir", None)
     from gmt_play.cli import main
 
     args = ["serve", "--policies", str(policies), "--motions", str(motions), "--data-dir", str(tmp_path / "data"),
@@ -511,6 +561,8 @@ def test_start_up_reports_skipped_files_and_removes_orphaned_upload_folders(tmp_
     assert (outside / "precious").exists() and (uploads / ("c" * 32)).is_symlink()
     app = seen["app"]
     assert app.state.config.allowed_hosts == ["play.lan"]
+    # temporary files (spooled uploads, libraries' scratch files) go under the data folder too
+    assert os.environ["TMPDIR"] == str((tmp_path / "data" / "tmp").resolve()) == tempfile.gettempdir()
 
     with TestClient(app) as c:
         h = c.get("/api/health", headers={"host": "play.lan"}).json()

@@ -18,6 +18,7 @@ import httpx
 import numpy as np
 import pytest
 from conftest import shared_path
+from readiness import READY_CEILING_S, wait_ready
 
 from gmt_play.motion.formats.native import write_native
 from gmt_play.motion.motion import to_dof
@@ -26,17 +27,16 @@ from gmt_play.viewer import cli as view_cli
 from gmt_play.viewer.app import MotionViewer, Playback, demo_motion
 
 
-def _wait_http_ok(url: str, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while True:
+def _wait_http_ok(url: str, alive=lambda: True, ceiling: float = READY_CEILING_S) -> None:
+    """Until `url` answers 200, while what serves it is `alive` (a loaded machine is slow to start it)."""
+
+    def ok() -> bool:
         try:
-            if httpx.get(url, timeout=1.0).status_code == 200:
-                return
+            return httpx.get(url, timeout=5.0).status_code == 200
         except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{url} did not answer 200 within {timeout} s")
-        time.sleep(0.1)
+            return False
+
+    wait_ready(ok, alive, url, ceiling, every=0.1)
 
 
 def _port_free(port: int) -> bool:
@@ -112,7 +112,7 @@ def test_serves_http_on_localhost_and_stops(viewer):
     assert viewer.server.get_host() == "127.0.0.1"
     viewer.start()
     port = viewer.server.get_port()
-    _wait_http_ok(viewer.url)
+    _wait_http_ok(viewer.url, viewer._thread.is_alive)
     time.sleep(0.2)
     assert viewer.playback.time > 0.0  # the thread plays
     viewer.stop()
@@ -147,13 +147,21 @@ def test_cli_view_serves_a_native_file_and_stops_on_ctrl_c(tmp_path, robot23):
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
     out = ""
+
+    def up() -> bool:  # printed once the viewer is fully up
+        nonlocal out
+        while not lines.empty():
+            out += lines.get()
+        return "gmt-play view: http" in out
+
+    alive = lambda: proc.poll() is None  # noqa: E731
     try:
-        deadline = time.monotonic() + 30
-        while "gmt-play view: http" not in out:  # printed once the viewer is fully up
-            out += lines.get(timeout=max(0.1, deadline - time.monotonic()))
-        _wait_http_ok(f"http://127.0.0.1:{port}")
+        wait_ready(up, alive, "gmt-play view", every=0.1, output=lambda: out)
+        _wait_http_ok(f"http://127.0.0.1:{port}", alive)
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=15)
+        t0 = time.monotonic()
+        proc.wait(timeout=120)  # seconds when idle, much longer on a loaded machine; never is the failure
+        print(f"stopped {time.monotonic() - t0:.1f} s after Ctrl-C")
         time.sleep(0.1)  # let the reader drain
         while not lines.empty():
             out += lines.get()

@@ -11,6 +11,7 @@ import asyncio
 import csv
 import io
 import json
+import math
 import time
 from contextlib import asynccontextmanager
 from typing import Annotated, Literal
@@ -28,7 +29,7 @@ from gmt_play.server.config import ServeConfig
 from gmt_play.server.guards import BodyLimit, HostCheck
 from gmt_play.server.jobs import JobBoard
 from gmt_play.server.manager import SessionLimitError, SessionManager
-from gmt_play.server.session import SessionFailed, json_safe
+from gmt_play.server.session import SessionFailed, json_safe, route_mujoco_warnings
 
 CHUNK = 1 << 20
 FORM_ROOM = 256 * 1024  # what a request may carry beyond the upload limit: form fields, a config, part headers
@@ -41,7 +42,11 @@ class SafeJSONResponse(JSONResponse):
         return json.dumps(json_safe(content), ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode()
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Finite and at most a million either way: no control value means anything past that (the page's
+# widest range is ±180°), and a 1e308 joint angle or heading turns the simulation into NaNs.
+Finite = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+# A joint angle past a full turn is no pose.
+Angle = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
 Name = Annotated[str, Field(max_length=200)]
 
 
@@ -59,15 +64,15 @@ class Control(BaseModel):
     action: Literal["play", "pause", "step", "reset", "seek", "start_here", "speed", "loop", "push", "random_push",
                     "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset", "upload_status"]  # fmt: skip
     # Every number finite and in range: a NaN would reach the simulation and every later state.
-    time: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
-    value: Finite | bool | None = None  # speed 0.1-2 (checked below), loop / auto_reset on or off
+    time: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] | None = None  # seconds of motion time
+    value: bool | Finite | None = None  # speed 0.1-2, loop / auto_reset on or off (checked below)
     direction: Finite | None = None
     strength: Annotated[float, Field(ge=0, le=5, allow_inf_nan=False)] | None = None
     interval: Annotated[float, Field(ge=0.1, le=60, allow_inf_nan=False)] | None = None
     motion_id: Name | None = None
     blend: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] | None = None
     motion_ids: Annotated[list[Name], Field(max_length=100)] | None = None
-    joints: Annotated[dict[Annotated[str, Field(max_length=100)], Finite], Field(max_length=64)] | None = None
+    joints: Annotated[dict[Annotated[str, Field(max_length=100)], Angle], Field(max_length=64)] | None = None
     weight: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] | None = None
     degrees: Finite | None = None
     follow: bool | None = None
@@ -83,6 +88,8 @@ class Control(BaseModel):
             raise ValueError(f"{self.action} needs {needed!r}")
         if self.action == "speed" and (isinstance(self.value, bool) or not 0.1 <= self.value <= 2.0):
             raise ValueError(f"speed: value must be a number from 0.1 to 2, got {self.value!r}")
+        if self.action in ("loop", "auto_reset") and not isinstance(self.value, bool):
+            raise ValueError(f"{self.action}: value must be true or false, got {self.value!r}")
         return self
 
 
@@ -97,6 +104,7 @@ async def _read_limited(upload: UploadFile, limit: int) -> bytes:
 
 
 def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
+    route_mujoco_warnings()  # policies are loaded (and probed) here too
     catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps,
                                  max_uploads=config.max_uploads_per_session,
                                  max_upload_frames=config.max_upload_frames_per_session)  # fmt: skip

@@ -49,6 +49,7 @@ def _serve(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if cfg.public and not cfg.no_auth:
         cfg.token = args.token or secrets.token_urlsafe(24)
+    _scratch_in(cfg.data_dir)
     app = create_app(cfg)
     if cfg.token:
         from gmt_play.server.auth import TokenAuth
@@ -70,6 +71,19 @@ def _serve(args: argparse.Namespace) -> int:
         app, host=cfg.host, port=cfg.port, log_level="warning", ws="websockets-sansio", timeout_graceful_shutdown=3
     )
     return 0
+
+
+def _scratch_in(data_dir: Path) -> None:
+    """Temporary files under the data folder, like everything else the server writes: spooled
+    uploads, and what libraries put in $TMPDIR (onnxruntime's telemetry keeps a `.ses` file there
+    from its import on). Before anything imports them; session processes inherit it."""
+    import os
+    import tempfile
+
+    scratch = data_dir / "tmp"
+    scratch.mkdir(parents=True, exist_ok=True)
+    os.environ["TMPDIR"] = str(scratch.resolve())
+    tempfile.tempdir = None  # read $TMPDIR again
 
 
 def _report_start(skipped: list, orphans: list[str], upload_dir: Path) -> None:

@@ -36,7 +36,7 @@ class ServeConfig:
     max_uploads_per_session: int = 20
     max_upload_frames_per_session: int = 2_000_000
     # A session process that leaves a request unanswered this long is taken for hung: it is stopped
-    # and its slot freed (commands get the session's own 10 s on top).
+    # and its slot freed (commands get the session's own 10 s on top, a policy switch 60 s).
     session_grace_s: float = 10.0
     # Host names a tokenless loopback playground answers to besides 127.0.0.1, localhost, [::1] and
     # the bound host (any port): everything else is refused, which stops DNS rebinding.

@@ -39,6 +39,9 @@ KINEMATIC_DT = 0.02
 # step (50 Hz) would only burn CPU; the state stream stays at the control rate.
 VIEW_HZ = 30.0
 COMMAND_TIMEOUT_S = 10.0  # how long a command waits for the session thread
+# A policy switch loads a policy file and maybe its runtime (torch takes seconds to import, a minute
+# on a loaded machine): a start-up, not a stuck session.
+LOAD_TIMEOUT_S = 60.0
 REASON_CHARS = 300
 
 log = logging.getLogger("gmt_play.server")
@@ -75,6 +78,27 @@ def _short(err: BaseException) -> str:
     if not re.match(r"^[\w.]*(Error|Exception)\b", text):
         text = f"{type(err).__name__}: {text}" if text else type(err).__name__
     return text[:REASON_CHARS]
+
+
+def command_timeout(action: str) -> float:
+    """How long a command may keep the session thread busy before its caller gives up."""
+    return LOAD_TIMEOUT_S if action == "policy" else COMMAND_TIMEOUT_S
+
+
+def route_mujoco_warnings() -> None:
+    """MuJoCo's own warning handler appends to MUJOCO_LOG.TXT in the working directory: a session
+    that diverges (a policy gone unstable) would write outside the data folder, once per warning.
+    The server's log gets them instead. Process-wide and idempotent."""
+    import mujoco
+
+    if getattr(mujoco.get_mju_user_warning(), "_gmt_play", False):
+        return
+
+    def warn(message: str) -> None:
+        log.warning("mujoco: %s", message.strip())
+
+    warn._gmt_play = True
+    mujoco.set_mju_user_warning(warn)
 
 
 def json_safe(value):
@@ -138,6 +162,7 @@ class PlaygroundSession:
         self.on_message = on_message  # called with (seq, json text) for every published message
         self.on_upload = on_upload  # (name, bytes) -> None: hands a 3D-view upload to the API process
         self.upload_limit = upload_limit
+        route_mujoco_warnings()
         self._setup(motion_id, policy_id)
         self._start_run(0.0)  # the thread starts it again at its first reset; summary() works meanwhile
         self._thread = threading.Thread(target=self._run, name=f"session-{self.id[:6]}", daemon=True)
@@ -218,9 +243,11 @@ class PlaygroundSession:
             self._died = "the session thread stopped"
         return self._died
 
-    def command(self, action: str, timeout: float = COMMAND_TIMEOUT_S, **args) -> None:
-        """Queue a command for the session thread and wait for it; raises ValueError on failure
-        (SessionFailed when the session's steps still raise), TimeoutError when it does not answer."""
+    def command(self, action: str, timeout: float | None = None, **args) -> None:
+        """Queue a command for the session thread and wait for it (`timeout`: `command_timeout`);
+        raises ValueError on failure (SessionFailed when the session's steps still raise),
+        TimeoutError when it does not answer."""
+        timeout = command_timeout(action) if timeout is None else timeout
         self.last_seen = time.time()
         if self.ended:
             raise SessionFailed(f"the session has ended: {self.ended}")

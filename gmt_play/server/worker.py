@@ -5,10 +5,11 @@ The API process talks to a worker through a duplex pipe: commands go in and are 
 session state; stream messages come out as they are published. `RemoteSession` offers the same
 interface the API uses on an in-process `PlaygroundSession`.
 
-A worker answers every request at once (exports run beside its loop), so one that leaves a request
-unanswered for the grace period is hung: it is killed, the request gets `SessionHung` (503 with the
-reason) and the session has ended (the manager frees its slot). A worker that dies ends its session
-the same way, with its exit code as the reason.
+A worker answers every query at once: commands run one by one beside its loop, in the order they
+came, and exports beside it too, so a policy switch that takes a minute to load leaves the loop
+free. One that leaves a request unanswered for the grace period is hung: it is killed, the request
+gets `SessionHung` (503 with the reason) and the session has ended (the manager frees its slot). A
+worker that dies ends its session the same way, with its exit code as the reason.
 """
 
 from __future__ import annotations
@@ -16,13 +17,14 @@ from __future__ import annotations
 import collections
 import itertools
 import multiprocessing as mp
+import queue
 import threading
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 from gmt_play.server.catalog import MotionEntry, PolicyEntry
-from gmt_play.server.session import COMMAND_TIMEOUT_S, HISTORY_STEPS, MESSAGE_BACKLOG, SessionFailed
+from gmt_play.server.session import HISTORY_STEPS, MESSAGE_BACKLOG, SessionFailed, command_timeout
 
 START_TIMEOUT_S = 60.0
 GRACE_S = 10.0
@@ -112,6 +114,16 @@ def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries:
         except Exception as err:  # reported to the caller; the session lives on
             send(("ack", rid, _error_kind(err), None))
 
+    commands: queue.Queue = queue.Queue()
+
+    def run_commands() -> None:
+        while (item := commands.get()) is not None:
+            try:
+                answer(*item)
+            except OSError:  # the pipe closed: the session is closing
+                return
+
+    threading.Thread(target=run_commands, name="session-commands", daemon=True).start()
     while True:
         try:
             kind, rid, action, args, more = conn.recv()
@@ -122,10 +134,14 @@ def _worker_main(conn, sid: str, motion_id: str, policy_id: str | None, entries:
             session.close()
             send(("ack", rid, None, None))
             break
-        if action in EXPORTS:  # the loop keeps answering meanwhile: silence then means a hung process
+        # The loop keeps answering queries meanwhile: silence then means a hung process.
+        if action in EXPORTS:
             threading.Thread(target=answer, args=(rid, action, args), daemon=True).start()
-        else:
+        elif action in QUERIES:
             answer(rid, action, args)
+        else:
+            commands.put((rid, action, args))
+    commands.put(None)
     session.close()
 
 
@@ -289,7 +305,7 @@ class RemoteSession:
         rid = next(self._ids)
         slot = [threading.Event(), None, None]
         self._pending[rid] = slot
-        wait = timeout if timeout is not None else self.grace_s + (0 if action in QUERIES else COMMAND_TIMEOUT_S)
+        wait = timeout if timeout is not None else self.grace_s + (0 if action in QUERIES else command_timeout(action))
         try:
             try:
                 with self._send_lock:

@@ -283,8 +283,8 @@ class MotionViewer:
 
     def serve_forever(self) -> None:
         """Start, block until Ctrl-C, stop."""
-        self.start()
-        try:
+        try:  # start() prints the URL: a Ctrl-C right after it must still stop the server threads
+            self.start()
             self._halt.wait()
         except KeyboardInterrupt:
             pass
