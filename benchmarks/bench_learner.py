@@ -38,7 +38,7 @@ def _spin(seconds: float) -> None:
 def env_alone(cfg, steps: int) -> float:
     import torch
     from gmt_train.env.tracking_env import TrackingEnv
-    from gmt_train.train import split_data
+    from gmt_train.teacher import split_data
 
     env = TrackingEnv(split_data(cfg)[0], cfg.env)
     zeros = torch.zeros(cfg.env.num_envs, 23)
@@ -51,11 +51,11 @@ def env_alone(cfg, steps: int) -> float:
 
 def train_rows(stage: str, cfg, iterations: int, threads: int) -> dict:
     """One short training run of `stage`; medians over its iterations after the first."""
-    from gmt_train.distill import train_student
-    from gmt_train.run_config import RunConfig, _build
-    from gmt_train.train import train_teacher
+    from gmt_train.run_config import run_config_from_dict
+    from gmt_train.student import train_student
+    from gmt_train.teacher import train_teacher
 
-    cfg = _build(RunConfig, {**cfg.to_dict(), "name": f"bench_{stage}_t{threads}", "learner_threads": threads},
+    cfg = run_config_from_dict({**cfg.to_dict(), "name": f"bench_{stage}_t{threads}", "learner_threads": threads},
                  "bench")  # fmt: skip
     if stage == "teacher":
         train_teacher(cfg, resume=False, max_iterations=iterations, quiet=True)

@@ -93,7 +93,7 @@ def synthetic_human():
 
 def real_humans() -> list:
     try:
-        from gmt_play.retarget.readers import load_human
+        from gmt_play.retarget.formats import load_human
     except ImportError:
         print("(readers not available: real clips skipped)", file=sys.stderr)
         return []

@@ -120,8 +120,9 @@ def run(seconds: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         write_native(motion.copy(name="walk_g1"), Path(tmp) / "walk_g1.npz")
         buf.write((Path(tmp) / "walk_g1.npz").read_bytes())
-        cfg = ServeConfig(data_dir=Path(tmp) / "data", policies_dir=REPO / "policies", max_sessions=1,
-                          allowed_hosts=["testserver"])  # the TestClient's Host
+        cfg = ServeConfig(
+            data_dir=Path(tmp) / "data", policies_dir=REPO / "policies", max_sessions=1, allowed_hosts=["testserver"]
+        )  # the TestClient's Host
         with TestClient(create_app(cfg)) as c:
             sid = c.post("/api/sessions", json={}).json()["id"]
             rows = [measure(c, sid, "walk_g1.npz", buf.getvalue()), measure(c, sid, "results.npy", mdm)]

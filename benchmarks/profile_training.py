@@ -29,22 +29,21 @@ sys.path.insert(0, str(REPO / "training"))
 # environments and networks of their own; the update calls the same modules as collection); inside
 # the update and the environment step, the innermost matching frame names the part.
 CONTEXTS: list[tuple[str, tuple[str, ...]]] = [
-    ("evaluation", ("evaluate (gmt_train/evaluate.py",)),
-    ("checkpoint", ("save (gmt_train/train.py",)),
-    ("update", ("update (gmt_train/ppo.py", "_fit (gmt_train/distill.py")),
+    ("evaluation", ("evaluate (gmt_train/env_eval.py",)),
+    ("checkpoint", ("save (gmt_train/teacher.py",)),
+    ("update", ("update (gmt_train/ppo.py", "_fit (gmt_train/student.py")),
     ("env", ("step (gmt_train/env/tracking_env.py", "get_observations (gmt_train/env/tracking_env.py")),
     (
         "policy/critic forward (collection)",
         (
             "act (gmt_train/ppo.py",
-            "(gmt_train/models.py",
+            "(gmt_train/networks.py",
             "mean (gmt_train/ppo.py",
-            "forward (gmt_train/distill.py",
             "value (gmt_train/ppo.py",
         ),
     ),
-    ("logging", ("(gmt_train/logging_utils.py",)),
-    ("rollout storage, GAE, loop", ("train_teacher (gmt_train/train.py", "train_student (gmt_train/distill.py")),
+    ("logging", ("(gmt_train/run_log.py",)),
+    ("rollout storage, GAE, loop", ("train_teacher (gmt_train/teacher.py", "train_student (gmt_train/student.py")),
 ]
 PARTS = {
     "update": [
@@ -80,19 +79,19 @@ def categorise(stack: str) -> str:
 
 def _worker(stage: str, iterations: int, out: str) -> None:
     """The profiled process: a fresh run, one evaluation and one checkpoint included."""
-    from gmt_train.run_config import RunConfig, _build
-    from gmt_train.train import train_teacher
+    from gmt_train.run_config import run_config_from_dict
+    from gmt_train.teacher import train_teacher
 
     base = {"name": "profile", "out_dir": out, "total_samples": 10**9, "holdout": ["wave"]}
     if stage == "teacher":
-        cfg = _build(RunConfig, {**base, "eval_every": iterations, "checkpoint_every": iterations}, "profile")
+        cfg = run_config_from_dict({**base, "eval_every": iterations, "checkpoint_every": iterations}, "profile")
         train_teacher(cfg, resume=False, max_iterations=iterations, quiet=True)
     else:
-        from gmt_train.distill import train_student
+        from gmt_train.student import train_student
 
-        cfg = _build(RunConfig, {**base, "eval_every": 0, "checkpoint_every": 10**6}, "profile")
+        cfg = run_config_from_dict({**base, "eval_every": 0, "checkpoint_every": 10**6}, "profile")
         train_teacher(cfg, resume=False, max_iterations=1, quiet=True)  # an untrained teacher labels as fast
-        cfg = _build(RunConfig, {**base, "eval_every": iterations, "checkpoint_every": iterations,
+        cfg = run_config_from_dict({**base, "eval_every": iterations, "checkpoint_every": iterations,
                                  "student_samples": 10**9}, "profile")  # fmt: skip
         train_student(cfg, Path(out) / "profile" / "teacher_last.pt", resume=False, max_iterations=iterations,
                       quiet=True)  # fmt: skip

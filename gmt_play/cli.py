@@ -7,6 +7,7 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from gmt_play.evaluation import atlas_cli, check_cli
     from gmt_play.evaluation import cli as eval_cli
     from gmt_play.motion import cli as motion_cli
     from gmt_play.retarget import cli as retarget_cli
@@ -23,6 +24,8 @@ def build_parser() -> argparse.ArgumentParser:
         view_cli.register,
         sim_cli.register,
         eval_cli.register,
+        check_cli.register,
+        atlas_cli.register,
         serve_cli.register,
         retarget_cli.register,
     ):

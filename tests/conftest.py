@@ -1,10 +1,17 @@
-"""Shared fixtures: where the reference data lives, and skipping cleanly when it is absent."""
+"""Shared fixtures: where the reference data lives, skipping cleanly when it is absent, and how OpenMP waits."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# OpenMP threads (torch's) spin while they wait for each other. On a loaded 2-core machine a spinning
+# thread keeps the one it waits for off the CPU, and a few PPO updates of a 16-unit network take 40 s
+# instead of 1.5 s. Waiting threads sleep instead: the same threads and results, set before any test
+# module imports torch and inherited by the processes the tests start.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"

@@ -37,7 +37,10 @@ START_MS = int(READY_CEILING_S * 1000)  # what starts a process or a software-We
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)"),
+]
 
 
 def _gating_policy(path: Path) -> None:

@@ -20,7 +20,10 @@ sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python
 from test_browser import CHROMIUM  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)"),
+]
 
 
 def _walk(seconds: float):

@@ -24,10 +24,11 @@ from hostile_pickles import ForgedArray, RangeList
 
 from gmt_play.cli import main
 from gmt_play.motion.errors import MotionFormatError
+from gmt_play.motion.formats.safe_npz import read_npy_header
 from gmt_play.motion.io import check_file, load_motion, save_motion
 from gmt_play.motion.motion import Motion
 from gmt_play.motion.validate import DEFAULT_MAX_FRAMES, Limits, limits_for_upload
-from gmt_play.retarget.readers import load_human, read_humanml3d, read_npy_header
+from gmt_play.retarget.formats import load_human, read_humanml3d
 
 MAX_GROWTH_MB = 200
 BOMB_FRAMES = 20_000_000
@@ -255,7 +256,7 @@ import json, resource, sys
 from gmt_play.motion.errors import MotionFormatError
 from gmt_play.motion.io import load_motion
 from gmt_play.retarget.bvh import parse_bvh
-from gmt_play.retarget.readers import load_human, read_humanml3d
+from gmt_play.retarget.formats import load_human, read_humanml3d
 
 READERS = {"load_motion": load_motion, "parse_bvh": parse_bvh, "load_human": load_human, "read_humanml3d": read_humanml3d}
 def peak_mb():

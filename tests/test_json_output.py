@@ -45,11 +45,13 @@ def test_gmt_play_play_prints_json():
     assert out["steps"] > 0 and out["motion"] == "stand"
 
 
+@pytest.mark.slow
 def test_gmt_train_bench_prints_json():
     rows = _json_of([_cli("gmt-train"), "bench", "--envs", "8", "--workers", "1", "--steps", "2", "--json"])
     assert rows[0]["num_envs"] == 8 and rows[0]["samples_per_s"] > 0
 
 
+@pytest.mark.slow
 def test_learner_benchmark_prints_json_for_teacher_and_student():
     rows = _json_of([sys.executable, "benchmarks/bench_learner.py", "--envs", "8", "--iterations", "2", "--json"])
     assert [r["stage"] for r in rows] == ["teacher", "student"]

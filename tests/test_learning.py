@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from gmt_train.models import ModelConfig, MoEActor, matched_hidden
+from gmt_train.networks import ModelConfig, MoEActor, matched_hidden
 from gmt_train.run_config import load_run_config
 
 pytest.importorskip("tensordict", reason="training extras not installed: pip install -e '.[train]'")
@@ -26,7 +26,7 @@ def tiny(tmp_path, **kw):
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from gmt_train.train import train_teacher
+    from gmt_train.teacher import train_teacher
 
     tmp = tmp_path_factory.mktemp("run")
     cfg = tiny(tmp)
@@ -34,6 +34,7 @@ def trained(tmp_path_factory):
     return cfg, result
 
 
+@pytest.mark.slow
 def test_smoke_training_return_rises(trained):
     import csv
 
@@ -47,13 +48,14 @@ def test_smoke_training_return_rises(trained):
     assert (cfg.run_dir / "teacher_last.pt").exists()
 
 
+@pytest.mark.slow
 def test_resume_continues_from_the_checkpoint(trained, capsys):
-    from gmt_train.train import train_teacher
+    from gmt_train.teacher import train_teacher
 
     cfg, result = trained
-    from gmt_train.run_config import RunConfig, _build
+    from gmt_train.run_config import run_config_from_dict
 
-    longer = _build(RunConfig, {**cfg.to_dict(), "total_samples": cfg.total_samples + 32 * 16 * 2}, "test")
+    longer = run_config_from_dict({**cfg.to_dict(), "total_samples": cfg.total_samples + 32 * 16 * 2}, "test")
     more = train_teacher(longer, resume=True, quiet=False)
     assert more["iterations"] == result["iterations"] + 2
     out = capsys.readouterr().out
@@ -61,10 +63,11 @@ def test_resume_continues_from_the_checkpoint(trained, capsys):
     assert "sampler" in torch.load(cfg.run_dir / "teacher_last.pt", weights_only=False)  # the whole curriculum
 
 
+@pytest.mark.slow
 def test_student_loss_falls_and_export_parity(trained, tmp_path):
     import onnxruntime as ort
-    from gmt_train.distill import train_student
-    from gmt_train.export import export_onnx, load_exportable
+    from gmt_train.onnx_export import export_onnx, load_exportable
+    from gmt_train.student import train_student
 
     from gmt_play.policy.load import load_policy
 
@@ -95,9 +98,9 @@ def test_student_loss_falls_and_export_parity(trained, tmp_path):
 def test_critic_reads_the_window_latent_unless_switched_off():
     """The critic reads the actor's input: by default the critic's value moves with the future
     window; `critic_window = false` (the default run's setting) makes it blind to the window."""
-    from gmt_train.models import FRAME, Critic
+    from gmt_train.networks import FRAME, Critic
     from gmt_train.run_config import load_run_config
-    from gmt_train.train import model_config
+    from gmt_train.teacher import model_config
 
     torch.manual_seed(0)
     for on in (True, False):
@@ -128,7 +131,7 @@ def test_gating_sums_to_one_and_no_moe_matches_parameter_count():
 
 @pytest.mark.slow
 def test_ablation_script_runs_every_variant(tmp_path):
-    from gmt_train.ablate import run, table, variants
+    from gmt_train.ablation import run, table, variants
 
     base = tiny(tmp_path, total_samples=32 * 16 * 2)
     assert set(variants(base)) == {
@@ -148,7 +151,7 @@ def test_ablation_script_runs_every_variant(tmp_path):
 
 
 def test_ablation_table_shows_clips_completed_and_where_each_variant_fell():
-    from gmt_train.ablate import table
+    from gmt_train.ablation import table
 
     def row(name, squat):
         per_clip = {"walk": (1.0, 0.05), "squat": (squat, 0.12)}
@@ -165,7 +168,7 @@ def test_ablation_table_shows_clips_completed_and_where_each_variant_fell():
 
 def test_plain_ppo_variant_is_the_mlp_baseline():
     """baseline8.toml: plain_ppo drops all three parts and takes an MLP 256-128; full keeps them."""
-    from gmt_train.ablate import variants
+    from gmt_train.ablation import variants
     from gmt_train.run_config import load_run_config
 
     v = variants(load_run_config("training/configs/baseline8.toml"))
@@ -184,14 +187,15 @@ def test_plain_ppo_variant_is_the_mlp_baseline():
     assert v["no_moe"].net.hidden == (128, 64)  # plain_hidden applies to the baseline only
 
 
+@pytest.mark.slow
 def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     """`gmt-train card`: every number in the card comes from the logs and the eval report."""
     import csv
     import json
 
-    from gmt_train.card import write_card
-    from gmt_train.distill import train_student
-    from gmt_train.export import export_onnx
+    from gmt_train.model_card import write_card
+    from gmt_train.onnx_export import export_onnx
+    from gmt_train.student import train_student
 
     from gmt_play.cli import main as play
 
@@ -230,6 +234,7 @@ def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     assert f"{distilled_at / 1e6:.2f} M" in row and f"{3 * distilled_at / 1e6:.2f} M" not in row
 
 
+@pytest.mark.slow
 def test_no_moe_flag_trains_an_mlp_in_its_own_run_folder(tmp_path):
     import json
 
@@ -290,13 +295,14 @@ def test_a_large_critic_gradient_does_not_shrink_the_actors():
     assert critic == pytest.approx(1.0, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
     """`ref_skip`: the untrained actor's mean is the next reference pose as an action; the plumbing
     (training, checkpoint, ONNX) carries it and torch and onnxruntime still agree."""
     import onnxruntime as ort
-    from gmt_train.distill import train_student
-    from gmt_train.export import export_onnx, load_exportable
-    from gmt_train.train import train_teacher
+    from gmt_train.onnx_export import export_onnx, load_exportable
+    from gmt_train.student import train_student
+    from gmt_train.teacher import train_teacher
 
     default = tuple(np.linspace(-0.3, 0.3, 23))
     cfg = ModelConfig(base_dim=159, window=4, ref_skip=True, default_pos=default, action_scale=0.5)
@@ -323,6 +329,7 @@ def test_ref_skip_starts_on_the_reference_and_exports(tmp_path):
         np.testing.assert_allclose(a_o, a_t.numpy(), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_plot_draws_one_run_and_overlays_several(trained, tmp_path):
     from gmt_train.cli import main
 
@@ -394,10 +401,11 @@ def test_resume_splits_a_one_group_optimizer_into_actor_and_critic():
     algo.update(_ppo_batch(model))  # and it steps
 
 
+@pytest.mark.slow
 def test_a_resumed_student_takes_the_configs_step_size(trained, tmp_path):
     import dataclasses
 
-    from gmt_train.distill import train_student
+    from gmt_train.student import train_student
 
     cfg, _ = trained
     teacher = cfg.run_dir / "teacher_last.pt"
@@ -414,7 +422,7 @@ def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
     must not repeat those sample counts (run summaries sum the iteration times)."""
     import csv
 
-    from gmt_train.logging_utils import RunLog
+    from gmt_train.run_log import RunLog
 
     (tmp_path / "progress.csv").write_text("samples,time/update_s\n100,1.0\n200,1.0\n300,1.0\n400,1.0\n")
     log = RunLog(tmp_path, total=1000, start_done=200)  # the checkpoint was at 200 samples
@@ -427,7 +435,7 @@ def test_resumed_log_drops_rows_logged_after_the_checkpoint(tmp_path):
 
 
 def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
-    from gmt_train.ablate import named_runs, seed_runs, seeds_table
+    from gmt_train.ablation import named_runs, seed_runs, seeds_table
 
     def save(prefix, variant, squat, mpjpe):
         clips = [{"clip": "walk", "success": 1.0, "completion": 1.0},
@@ -464,11 +472,12 @@ def test_ablation_summary_over_seeds_reports_mean_and_spread(tmp_path):
         named_runs(tmp_path, ["x=nope"])
 
 
+@pytest.mark.slow
 def test_evaluation_over_perturbed_starts(trained):
     """rollouts=1 is the clean, repeatable rollout; rollouts=K averages K noisy starts per clip."""
-    from gmt_train.distill import load_teacher
-    from gmt_train.evaluate import evaluate
-    from gmt_train.train import split_data
+    from gmt_train.env_eval import evaluate
+    from gmt_train.student import load_teacher
+    from gmt_train.teacher import split_data
 
     cfg, _ = trained
     model = load_teacher(cfg.run_dir / "teacher_last.pt")[0].cpu()

@@ -17,7 +17,7 @@ from test_learning import tiny  # noqa: E402
 
 def test_update_on_a_normalised_batch_equals_normalising_each_minibatch():
     """The update normalises the batch once; the losses must equal normalising inside every call."""
-    from gmt_train.models import ModelConfig
+    from gmt_train.networks import ModelConfig
     from gmt_train.ppo import ActorCritic
 
     cfg = ModelConfig(base_dim=20, window=4, latent=8, hidden=(16,), critic_hidden=(16,), conv_channels=4)
@@ -33,7 +33,7 @@ def test_update_on_a_normalised_batch_equals_normalising_each_minibatch():
 
 
 def test_thread_chooser_tries_both_counts_then_keeps_the_faster_and_reprobes():
-    from gmt_train.train import ThreadChooser
+    from gmt_train.teacher import ThreadChooser
 
     c = ThreadChooser([1, 2], probe_every=5)
     seen = []
@@ -47,14 +47,15 @@ def test_thread_chooser_tries_both_counts_then_keeps_the_faster_and_reprobes():
 
 
 def test_fixed_learner_threads_are_used(tmp_path):
-    from gmt_train.train import update_threads
+    from gmt_train.teacher import update_threads
 
     assert update_threads(tiny(tmp_path, learner_threads=1)).choices == [1]
     assert update_threads(tiny(tmp_path, learner_threads=0)).choices == [1, 2]
 
 
+@pytest.mark.slow
 def test_on_iteration_hook_sees_each_iteration_and_can_stop_the_run(tmp_path):
-    from gmt_train.train import train_teacher
+    from gmt_train.teacher import train_teacher
 
     seen = []
 
@@ -68,6 +69,7 @@ def test_on_iteration_hook_sees_each_iteration_and_can_stop_the_run(tmp_path):
     assert {r["time/update_threads"] for r in rows} <= {"1", "2"}
 
 
+@pytest.mark.slow
 def test_speed_study_trains_each_candidate_for_the_wall_time_and_writes_table_and_curve(tmp_path):
     from gmt_train import speed_study
 

@@ -59,6 +59,7 @@ def _play(c: TestClient, sid: str, motion_id: str, name: str) -> None:
     assert msgs[-1]["clip_time"] > msgs[0]["clip_time"] or msgs[-1]["clip_time"] < 0.5
 
 
+@pytest.mark.slow
 def test_humanml3d_upload_retargets_reports_quality_and_plays(client):
     sid = _session(client)
     job = "upload-" + "a" * 12
@@ -79,6 +80,7 @@ def test_humanml3d_upload_retargets_reports_quality_and_plays(client):
     _play(client, sid, entry["id"], "my_walk")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "parts, name",
     [(("data", "human", "mdm", "toolbox_results.npy"), "toolbox_results"),
@@ -94,6 +96,7 @@ def test_every_shared_human_file_uploads_and_plays(client, parts, name):
     _play(client, sid, r.json()["id"], name)
 
 
+@pytest.mark.slow
 def test_mdm_results_made_from_a_clip_upload_and_play(client):
     sid = _session(client)
     data = mdm_results_bytes(walk(4.0), text="a person walks forward")
@@ -138,6 +141,7 @@ def test_job_board_ids_owners_and_bounds():
     assert board.start(None, "a" * 32, "upload")("x", 0.1) is None  # no id: nothing recorded
 
 
+@pytest.mark.slow
 def test_upload_errors_name_the_page_fields_never_server_paths(client, tmp_path):
     sid = _session(client)
     rows = "\n".join(",".join(["0.0"] * 2 + ["0.75", "1", "0", "0", "0"] + ["0.0"] * 23) for _ in range(10))
@@ -160,6 +164,7 @@ def test_user_message_rewrites_cli_hints(tmp_path):
     assert user_message(ValueError("/srv/x/y/z.npz is broken"), stored, "a.npz") == "z.npz is broken"
 
 
+@pytest.mark.slow
 def test_mjlab_policy_is_refused_at_upload_with_the_reason(client):
     onnx = shared_path("data", "policies", "mjlab_B_Fence1", "B_Fence1.onnx").read_bytes()
     sid = _session(client)
@@ -177,6 +182,7 @@ def test_catalog_upload_error_is_an_upload_error(tmp_path):
     assert not any((tmp_path / "data" / "uploads" / ("0" * 32)).iterdir())  # nothing left behind
 
 
+@pytest.mark.slow
 def test_a_policy_that_cannot_run_leaves_the_running_one_and_its_gating(tmp_path):
     """Switching to an mjlab policy (listed from a folder, not uploaded) fails with the reason, no path;
     the session keeps its policy, and the state's gating says what runs."""

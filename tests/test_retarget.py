@@ -185,7 +185,7 @@ def test_bad_arguments(stand_human):
 
 def _load_human():
     try:
-        from gmt_play.retarget.readers import load_human
+        from gmt_play.retarget.formats import load_human
     except ImportError as err:
         pytest.skip(f"the human-motion readers are not available ({err})")
     return load_human

@@ -18,6 +18,7 @@ from conftest import SHARED, shared_path
 from test_retarget import load_shipped, robot_as_human
 
 from gmt_play.motion.errors import MotionFormatError
+from gmt_play.motion.ik import BodyJacobians
 from gmt_play.retarget import bvh as bvh_mod
 from gmt_play.retarget.collision import (
     all_contact_pairs,
@@ -26,8 +27,8 @@ from gmt_play.retarget.collision import (
     robot_pairs,
     source_self_collision,
 )
-from gmt_play.retarget.ik import BodyJacobians, ContactBounds, IKConfig, default_qpos, ik_model
-from gmt_play.retarget.readers import detect_human_format, load_human, read_bvh, read_mdm
+from gmt_play.retarget.formats import detect_human_format, load_human, read_bvh, read_mdm
+from gmt_play.retarget.ik import ContactBounds, IKConfig, default_qpos, ik_model
 from gmt_play.retarget.retarget import RetargetConfig, retarget, retarget_robot
 
 # --- collision geometry and bounds ---------------------------------------------------------------
@@ -70,6 +71,10 @@ def test_body_jacobians_match_mj_jac():
         mujoco.mj_jac(model, data, jp, jr, points[i], int(b))
         np.testing.assert_allclose(got[i], jp, atol=1e-12)
         np.testing.assert_allclose(rot[i], data.xmat[b].reshape(3, 3).T @ jr, atol=1e-12)
+    jcom = np.zeros((3, model.nv))
+    mujoco.mj_jacSubtreeCom(model, data, jcom, jac.root)
+    assert np.abs(jcom).max() > 0.1  # a real Jacobian, not zeros on both sides
+    np.testing.assert_allclose(jac.com(data), jcom, atol=1e-12)
 
 
 def test_collision_rows_predict_the_distance_change():

@@ -12,8 +12,7 @@ from hostile_pickles import Evil, EvilOpen
 from gmt_play import quat
 from gmt_play.motion.errors import MotionFormatError
 from gmt_play.retarget import bvh as bvh_mod
-from gmt_play.retarget.human import CANONICAL, Y_UP_TO_Z_UP
-from gmt_play.retarget.readers import (
+from gmt_play.retarget.formats import (
     UNITS,
     detect_human_format,
     load_human,
@@ -22,6 +21,7 @@ from gmt_play.retarget.readers import (
     read_joint_array,
     read_mdm,
 )
+from gmt_play.retarget.human import CANONICAL, Y_UP_TO_Z_UP
 from gmt_play.retarget.skeletons import CMU_ASF, LAFAN1, SKELETONS, SMPL22, identify_skeleton
 
 MDM_PROMPT = "the person walked forward and is picking up his toolbox."

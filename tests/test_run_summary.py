@@ -149,6 +149,7 @@ def test_kinematic_and_empty_runs():
 # -- the same numbers as `gmt-play eval` --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_session_played_to_the_end_scores_as_gmt_play_eval(tmp_path):
     """The shipped policy on a shipped clip, once from 0 with loop off: eval's per-clip numbers."""
     if not POLICY.exists():
@@ -199,6 +200,7 @@ def policies_dir(tmp_path_factory):
     return folder
 
 
+@pytest.mark.slow
 def test_summary_run_csv_and_run_json_endpoints(tmp_path, policies_dir):
     from gmt_play.server.app import create_app
     from gmt_play.server.config import ServeConfig

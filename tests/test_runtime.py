@@ -263,6 +263,7 @@ def test_policy_config_file(tmp_path):
         load_policy(pol, config=str(cfg))
 
 
+@pytest.mark.slow
 def test_play_record_and_eval_reports(tmp_path):
     pol = tmp_path / "student.pt"
     _torchscript_mlp(pol, 2154, 23)
@@ -283,7 +284,9 @@ def test_play_record_and_eval_reports(tmp_path):
     assert set(report["settings"]) == {"default", "friction=0.5", "friction=1"}
     assert (out / "report.csv").read_text().count("\n") == 7
     html = (out / "report.html").read_text()
-    assert "Top-percentile" in html and "data:image/png;base64" in html
+    plots = sorted(p.name for p in out.glob("report_plot_*.png"))  # beside report.html, not inlined
+    assert "Top-percentile" in html and "data:image" not in html and "report_plot_top_percentile.png" in plots
+    assert all(f"src='{p}'" in html for p in plots)
 
 
 def test_motor_path_computes_the_same_pd_law_as_position_actuators():

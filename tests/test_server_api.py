@@ -188,14 +188,16 @@ def test_policy_upload(client, policies_dir):
 
 
 def test_session_cap_and_cleanup(tmp_path):
-    with make_client(tmp_path, max_sessions=2, idle_timeout_s=5.0) as c:
+    # The idle timeout leaves room for spawning two session processes on a busy machine (seconds
+    # each at a load of 8 or more) before the third request, which must find both alive.
+    with make_client(tmp_path, max_sessions=2, idle_timeout_s=20.0) as c:
         a, b = new_session(c), new_session(c)
         r = c.post("/api/sessions", json={})
         assert r.status_code == 503 and "in use" in r.json()["detail"]
         assert c.delete(f"/api/sessions/{a}").status_code == 200
         new_session(c)
         # nobody streams or asks: both are reaped after the idle timeout
-        deadline = time.time() + 20
+        deadline = time.time() + 90
         while time.time() < deadline and c.get("/api/health").json()["sessions"] > 0:
             time.sleep(0.3)
         assert c.get("/api/health").json()["sessions"] == 0
@@ -378,3 +380,81 @@ def test_human_motion_uploads_are_retargeted(client):
         "/api/motions", data={"session_id": sid}, files={"file": ("broken.bvh", b"HIERARCHY\nROOT Hips\n{")}
     )
     assert bad.status_code == 400 and "broken.bvh" in bad.json()["detail"]
+
+
+def test_open_puts_the_clip_paused_at_a_time(tmp_path, policies_dir):
+    """`open` (the page's deep links): that clip, paused, the robot reset onto it at that clip time."""
+    with make_client(tmp_path, policies_dir) as c:
+        sid = new_session(c)
+        walk = c.get("/api/motions", params={"q": "walk"}).json()["motions"][0]
+        ctl = lambda **b: c.post(f"/api/sessions/{sid}/control", json=b)  # noqa: E731
+        st = ctl(action="open", motion_id=walk["id"], time=1.5).json()
+        assert st["motion"]["name"] == "walk_forward" and st["playing"] is False and st["status"] == "running"
+        assert st["clip_time"] == pytest.approx(1.5) and st["motion_time"] == pytest.approx(1.5)
+        s = c.get(f"/api/sessions/{sid}/summary").json()
+        assert s["start"]["clip_time"] == pytest.approx(1.5) and s["steps"] == 0 and s["motions"] == ["walk_forward"]
+        time.sleep(0.3)
+        assert c.get(f"/api/sessions/{sid}").json()["clip_time"] == pytest.approx(1.5)  # stays paused
+        st = ctl(action="open", motion_id=walk["id"], time=1e6).json()  # past the end: the end
+        assert st["clip_time"] == pytest.approx(walk["duration"])
+        assert ctl(action="open", motion_id="m-missing", time=1.0).status_code == 404
+        assert ctl(action="open", motion_id=walk["id"]).status_code == 422  # needs a time
+        assert ctl(action="open", motion_id=walk["id"], time=-1).status_code == 422
+
+
+def _atlas_policies(tmp_path: Path, policies_dir: Path) -> Path:
+    """The test policy with an expert atlas beside it (and a secret outside it)."""
+    folder = tmp_path / "atlas-policies"
+    folder.mkdir()
+    (folder / "moe_test.onnx").symlink_to(next(policies_dir.glob("*.onnx")))
+    atlas = folder / "moe_test.atlas"
+    (atlas / "experts").mkdir(parents=True)
+    (atlas / "index.html").write_text("<html><body>expert atlas of moe_test</body></html>")
+    (atlas / "experts" / "e0.json").write_text('{"expert": 0}')
+    (atlas / ".hidden").write_text("hidden")
+    (tmp_path / "secret.txt").write_text("SECRET")
+    (atlas / "out.txt").symlink_to(tmp_path / "secret.txt")  # a symlink out of the folder
+    (atlas / "up").symlink_to(tmp_path)  # a folder symlink out of it
+    (atlas / "inside.html").symlink_to(atlas / "index.html")  # one that stays inside
+    return folder
+
+
+def test_expert_atlas_is_served_confined_to_its_folder(tmp_path, policies_dir):
+    folder = _atlas_policies(tmp_path, policies_dir)
+    gating_policy(folder, name="no_atlas")
+    with make_client(tmp_path, folder) as c:
+        listed = {p["name"]: p for p in c.get("/api/policies").json()["policies"]}
+        assert set(listed) == {"moe_test", "no_atlas"}  # the atlas folder is no policy
+        assert listed["moe_test"]["atlas"] == "/atlas/moe_test/" and listed["no_atlas"]["atlas"] is None
+        r = c.get("/atlas/moe_test/")
+        assert (
+            r.status_code == 200
+            and "expert atlas of moe_test" in r.text
+            and r.headers["content-type"].startswith("text/html")
+        )
+        assert c.get("/atlas/moe_test/index.html").text == r.text
+        assert c.get("/atlas/moe_test/inside.html").text == r.text
+        assert c.get("/atlas/moe_test/experts/e0.json").json() == {"expert": 0}
+        r = c.get("/atlas/moe_test", follow_redirects=False)
+        assert r.status_code == 307 and r.headers["location"] == "/atlas/moe_test/"
+        for path in ("out.txt", "up/secret.txt", ".hidden", "%2e%2e/secret.txt", "experts/%2e%2e/%2e%2e/secret.txt",
+                     "..%2fsecret.txt", "experts//e0.json", "nope.html", "experts", "experts/..%5c..%5csecret.txt"):  # fmt: skip
+            r = c.get(f"/atlas/moe_test/{path}")
+            assert r.status_code == 404 and "SECRET" not in r.text, path
+        for name in ("no_atlas", "nobody", "..", "moe_test.atlas"):
+            assert c.get(f"/atlas/{name}/index.html").status_code == 404, name
+        # uploads have no atlas, even one named like a shipped policy
+        sid = new_session(c)
+        onnx = (folder / "moe_test.onnx").read_bytes()
+        up = c.post("/api/policies", data={"session_id": sid}, files={"file": ("moe_test.onnx", onnx)}).json()
+        mine = [p for p in c.get("/api/policies", params={"session": sid}).json()["policies"] if p["id"] == up["id"]]
+        assert mine[0]["atlas"] is None
+    # a foreign Host (DNS rebinding) gets nothing; on a public bind the token is needed
+    with make_client(tmp_path / "b", folder, allowed_hosts=[]) as c:
+        assert c.get("/atlas/moe_test/").status_code == 421
+    from gmt_play.server.auth import TokenAuth
+
+    cfg = ServeConfig(host="0.0.0.0", data_dir=tmp_path / "data-public", policies_dir=folder)
+    with TestClient(TokenAuth(create_app(cfg), "s3cret")) as c:
+        assert c.get("/atlas/moe_test/").status_code == 401
+        assert c.get("/atlas/moe_test/", headers={"Authorization": "Bearer s3cret"}).status_code == 200

@@ -127,17 +127,41 @@ def test_step_in_place_returns_to_its_spots(clips: dict[str, Motion], robot: Rob
     np.testing.assert_allclose(xy[-1], xy[0], atol=0.005)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mink") is None, reason="mink not installed")
-@pytest.mark.parametrize("name", ["stand", "step_in_place"])
-def test_files_match_the_generator(name: str, clips: dict[str, Motion], robot: Robot):
-    """The shipped files are what tools/make_motions.py makes now (catches stale files)."""
+def _make_motions():
     spec = importlib.util.spec_from_file_location("make_motions", ROOT / "tools" / "make_motions.py")
     make_motions = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(make_motions)
+    return make_motions
+
+
+@pytest.mark.parametrize("name", ["stand", "step_in_place"])
+def test_files_match_the_generator(name: str, clips: dict[str, Motion], robot: Robot):
+    """The shipped files are what tools/make_motions.py makes now (catches stale files)."""
     from gmt_play.motion.synth import synthesize
 
-    motion, _ = synthesize(make_motions.CLIPS[name](robot), robot)
+    motion, _ = synthesize(_make_motions().CLIPS[name](robot), robot)
     shipped = clips[name]
     assert motion.num_frames == shipped.num_frames
     np.testing.assert_allclose(motion.joint_pos, shipped.joint_pos, atol=1e-6)
     np.testing.assert_allclose(motion.root_pos, shipped.root_pos, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_hand_targets_are_reached(robot: Robot):
+    """A clip with hand tasks (wave) passes the generator's checks, and the waving hand follows
+    its keyframed path to a few mm once its task has faded in."""
+    from gmt_play.motion.synth import assess, problems, synthesize
+
+    motion, targets = synthesize(_make_motions().CLIPS["wave"](robot), robot)
+    assert problems(assess(robot, motion, targets)) == []
+    data = mujoco.MjData(robot.model)
+    for site, path in targets.hands.items():
+        held = targets.hand_costs[site] > 0.5 * targets.hand_costs[site].max()
+        assert held.sum() > motion.fps  # the hand task is on for more than a second
+        site_id = robot.model.site(site).id
+        err = []
+        for t in np.flatnonzero(held):
+            robot.set_qpos(data, motion.root_pos[t], motion.root_quat_wxyz[t], motion.joint_pos[t])
+            mujoco.mj_kinematics(robot.model, data)
+            err.append(np.linalg.norm(data.site_xpos[site_id] - path[t]))
+        assert np.mean(err) < 0.004 and np.max(err) < 0.008, f"{site}: {1e3 * np.mean(err):.1f} mm mean"

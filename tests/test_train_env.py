@@ -8,15 +8,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from gmt_train.data import SHIPPED, load_training_motions
 from gmt_train.env import adaptive_sampling as adaptive
 from gmt_train.env.config import EnvConfig, RandomizationConfig, RewardConfig
 from gmt_train.env.rewards import compute_rewards
 from gmt_train.env.tracking_env import TrackingEnv
+from gmt_train.training_data import SHIPPED, load_training_motions
 
 from gmt_play.motion.io import load_motion
 from gmt_play.motion.library import MotionState
-from gmt_play.obs import GMT_PLAY, ObsBuilder, ObsContext
+from gmt_play.obs import ObsBuilder, ObsContext
+from gmt_play.obs.spec import HistoryGroup, ObsSpec, TermSpec
+from gmt_play.obs.terms import TERMS
 from gmt_play.robot.presets import get_preset
 
 pytest.importorskip("tensordict", reason="training extras not installed: pip install -e '.[train]'")
@@ -190,50 +192,76 @@ def test_adaptive_sampling_formulas():
     assert floor.thresholds(np.array([0, 1])) == pytest.approx([0.45, 0.6])
 
 
-def test_student_observation_matches_the_runtime_spec(motions):
-    """The exported policy reads `gmt-play` observations at run time: training must build the same."""
-    env = TrackingEnv(motions, quiet(3))
-    builder = ObsBuilder(GMT_PLAY, 23, 23)
-    assert env.obs_sizes["student"] == builder.size
+def runtime_context(env: TrackingEnv, i: int) -> ObsContext:
+    """What the runtime's simulation loop hands its observation builder for env i's current state."""
     from gmt_play.sim.reference import LibReference
 
-    default = get_preset("gmt").array("default_pos")
-    rng = np.random.default_rng(1)
-    for step in range(4):
-        i = 1
-        ref = LibReference(env.lib, int(env.clip[i]), loop=False)
-        ctx = ObsContext(
-            step=int(env.episode_length_buf[i]), control_dt=env.cfg.control_dt, joint_pos=env.qpos[i, env.qadr].copy(),
-            joint_vel=env.qvel[i, env.vadr].copy(), default_pos=default, imu_quat=env.sensor("imu_quat")[i].copy(),
-            imu_gyro=env.sensor("imu_ang_vel")[i].copy(), imu_lin_vel=env.sensor("imu_lin_vel")[i].copy(),
-            last_action=env.last_action[i].copy(), root_pos=env.qpos[i, :3].copy(), root_quat=env.qpos[i, 3:7].copy(),
-            root_lin_vel=env.qvel[i, :3].copy(), reference=ref, motion_time=float(env.motion_time[i]),
-        )  # fmt: skip
-        expected = builder.build(ctx)
-        builder.commit()
-        got = env.get_observations()["student"][i].numpy()
-        np.testing.assert_allclose(got, expected, atol=2e-5, err_msg=f"step {step}: {builder.layout()}")
-        env.step(torch.from_numpy(rng.normal(scale=0.3, size=(3, 23)).astype(np.float32)))
-
-
-def test_teacher_observation_matches_the_runtime_teacher_spec(motions):
-    """At nominal dynamics the runtime can build the teacher's input too (sim-to-sim evaluation)."""
-    from gmt_play.obs.builtin import gmt_play_teacher_spec
-    from gmt_play.sim.reference import LibReference
-
-    env = TrackingEnv(motions, quiet(2))
-    builder = ObsBuilder(gmt_play_teacher_spec(), 23, 23)
-    assert builder.size == env.obs_sizes["teacher"]
-    i = 0
-    ctx = ObsContext(
-        step=0, control_dt=env.cfg.control_dt, joint_pos=env.qpos[i, env.qadr].copy(), joint_vel=env.qvel[i, env.vadr].copy(),
-        default_pos=get_preset("gmt").array("default_pos"), imu_quat=env.sensor("imu_quat")[i].copy(),
-        imu_gyro=env.sensor("imu_ang_vel")[i].copy(), imu_lin_vel=env.sensor("imu_lin_vel")[i].copy(),
-        last_action=env.last_action[i].copy(), root_pos=env.qpos[i, :3].copy(), root_quat=env.qpos[i, 3:7].copy(),
-        root_lin_vel=env.qvel[i, :3].copy(), key_body_pos=env.key_bodies()[i].copy(),
-        reference=LibReference(env.lib, int(env.clip[i]), loop=False), motion_time=float(env.motion_time[i]),
+    return ObsContext(
+        step=int(env.episode_length_buf[i]), control_dt=env.cfg.control_dt, joint_pos=env.qpos[i, env.qadr].copy(),
+        joint_vel=env.qvel[i, env.vadr].copy(), default_pos=get_preset("gmt").array("default_pos"),
+        imu_quat=env.sensor("imu_quat")[i].copy(), imu_gyro=env.sensor("imu_ang_vel")[i].copy(),
+        imu_lin_vel=env.sensor("imu_lin_vel")[i].copy(), last_action=env.last_action[i].copy(),
+        root_pos=env.qpos[i, :3].copy(), root_quat=env.qpos[i, 3:7].copy(), root_lin_vel=env.qvel[i, :3].copy(),
+        key_body_pos=env.key_bodies()[i].copy(), reference=LibReference(env.lib, int(env.clip[i]), loop=False),
+        motion_time=float(env.motion_time[i]),
     )  # fmt: skip
-    np.testing.assert_allclose(env.get_observations()["teacher"][i].numpy(), builder.build(ctx), atol=2e-5)
+
+
+def term_blocks(spec: ObsSpec, joints: int = 23, actions: int = 23) -> list[tuple[str, slice]]:
+    """Every term of `spec` and where it sits in the vector: frame by frame in reference groups,
+    record by record in histories (the "step" layout the built-in specs use)."""
+    blocks: list[tuple[str, slice]] = []
+
+    def add(name: str, ts: TermSpec) -> None:
+        start = blocks[-1][1].stop if blocks else 0
+        n = len(ts.components) if ts.components else TERMS[ts.term].dim(joints, actions, ts.params)
+        blocks.append((name, slice(start, start + n)))
+
+    def add_item(item, where: str) -> None:
+        if isinstance(item, TermSpec):
+            add(where + item.term, item)
+            return
+        for offset in item.offsets:
+            for ts in item.terms:
+                add(f"{where}{item.name}[offset {offset}].{ts.term}", ts)
+
+    for item in spec.items:
+        if isinstance(item, HistoryGroup):
+            assert item.layout == "step"
+            for record in range(item.length):
+                for it in item.terms:
+                    add_item(it, f"{item.name}[{record}].")
+        else:
+            add_item(item, "")
+    return blocks
+
+
+@pytest.mark.parametrize("group", ["student", "teacher"])
+def test_each_observation_term_matches_the_runtime_term(motions, group):
+    """An exported policy declares the runtime spec of its group (`runtime_spec`) and is fed by the
+    runtime's terms: each block the env builds — every term, every future frame, every history
+    record — must equal that term from the runtime's builder on the same state, step after step."""
+    from gmt_train.env.observations import runtime_spec
+
+    env = TrackingEnv(motions, quiet(3))
+    o = env.cfg.obs
+    spec = runtime_spec(group, o.next_frame, o.window_offsets(), o.history)
+    builders = [ObsBuilder(spec, 23, 23) for _ in range(env.num_envs)]
+    blocks = term_blocks(spec)
+    assert blocks[-1][1].stop == builders[0].size == env.obs_sizes[group]
+    assert len({name for name, _ in blocks}) == len(blocks)
+    rng = np.random.default_rng(1)
+    for step in range(6):
+        got = env.get_observations()[group].numpy()
+        for i, builder in enumerate(builders):
+            if env.episode_length_buf[i] == 0:  # a fresh episode: the runtime starts its history over too
+                builder.reset()
+            expected = builder.build(runtime_context(env, i))
+            builder.commit()
+            err = {name: float(np.abs(got[i, sl] - expected[sl]).max()) for name, sl in blocks}
+            bad = {name: e for name, e in err.items() if not e <= 1e-5}
+            assert not bad, f"{group}, step {step}, env {i}: blocks differ from the runtime's terms: {bad}"
+        env.step(torch.from_numpy(rng.normal(scale=0.3, size=(env.num_envs, 23)).astype(np.float32)))
 
 
 def test_teacher_observation_layout(motions):
@@ -246,7 +274,7 @@ def test_teacher_observation_layout(motions):
 
 def test_ray_runner_matches_the_in_process_runner(motions):
     pytest.importorskip("ray")
-    from gmt_train.env.runners import ShardedEnv
+    from gmt_train.env.sharded_env import ShardedEnv
 
     cfg = EnvConfig(num_envs=8, seed=11)
     rng = np.random.default_rng(0)

@@ -48,7 +48,7 @@ def test_bad_manifest_fields_are_named(tmp_path, line, field):
 
 def test_split_holds_out_manifest_clips_and_their_mirrors(tmp_path):
     from gmt_train.run_config import load_run_config
-    from gmt_train.train import split_data
+    from gmt_train.teacher import split_data
 
     wave = Path("motions/wave.npz").resolve()
     squat = Path("motions/squat.npz").resolve()
@@ -61,7 +61,7 @@ def test_split_holds_out_manifest_clips_and_their_mirrors(tmp_path):
 
 def test_human_clips_are_retargeted_once_then_read_from_the_cache(tmp_path, monkeypatch):
     mdm = shared_path("data", "human", "mdm", "toolbox_results.npy")
-    from gmt_train import data
+    from gmt_train import training_data as data
 
     monkeypatch.setattr(data, "CACHE", tmp_path / "cache")
     p = _manifest(tmp_path, f'[[clips]]\npath = "{mdm}"\nname = "toolbox"\nrepetition = 1\nlicence = "MIT"\n')

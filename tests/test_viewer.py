@@ -131,6 +131,7 @@ def test_cli_defaults():
     assert args.func is view_cli._view
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     importlib.util.find_spec("gmt_play.motion.io") is None or importlib.util.find_spec("gmt_play.motion.cli") is None,
     reason="gmt_play.motion.io / gmt_play.motion.cli (load_motion, the CLI) are not there yet",

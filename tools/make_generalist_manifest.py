@@ -26,7 +26,7 @@ def main() -> None:
     ap.add_argument("--shared", default=str(REPO.parent / "shared"))
     args = ap.parse_args()
     from gmt_play.motion.dataset import load_dataset, load_entry
-    from gmt_play.retarget.readers import load_human
+    from gmt_play.retarget.formats import load_human
 
     shared = Path(args.shared).resolve()
     rel = lambda p: os.path.relpath(p, OUT.parent)  # noqa: E731 - paths relative to the manifest

@@ -243,7 +243,7 @@ def manifest(specs: list[ClipSpec]) -> str:
     comment above its entry; the same text is in the clip file's `description` field.
     """
     lines = [
-        "# The shipped motions: made by tools/make_motions.py (keyframes + mink IK on the built-in",
+        "# The shipped motions: made by tools/make_motions.py (keyframes + IK on the built-in",
         "# 23-DoF G1), described in README.md next to this file. Apache-2.0, made by gmt-play.",
         'name = "shipped"',
         'description = "gmt-play\'s own demo clips for the 23-DoF G1, made with its keyframe + IK tools"',

@@ -33,7 +33,14 @@
  *   summary    #summary-box, #summary (completion, falls, errors, per body, torque), #summary-refresh,
  *              #download-run-csv, #download-run-json (the whole run)
  *   plots      #gating-plot, #gating-legend, #gating-message, #errors-message, #plot-E_mpkpe,
- *              #plot-E_mpjpe, #plot-E_vel, #plot-E_yaw_vel, #plot-global_mpkpe, #torque-plot
+ *              #plot-E_mpjpe, #plot-E_vel, #plot-E_yaw_vel, #plot-global_mpkpe, #torque-plot; each plot
+ *              canvas says in data-series which series it drew ("A" or "A,B")
+ *   A/B        #ab-toggle (checkbox), #ab-box, #ab-policy-select, #ab-offset, #ab-offset-value, #ab-show
+ *              (both / a / b), #ab-status, #ab-legend (#ab-legend-a, #ab-legend-b: the robots' labels
+ *              and tints in the overlay), #gating-ab-legend, #errors-ab-legend, #err-b-<error key>,
+ *              #download-run-csv-b, #msg-rate-b-box, #msg-rate-b (B's steps per second)
+ *   atlas      #atlas-link (the current policy's expert atlas, when it has one), #atlas-link-b (B's)
+ *   deep link  #link-message: what `?motion=<clip name>&t=<seconds>` could not do
  */
 "use strict";
 
@@ -52,6 +59,7 @@ const ERRORS = [
 ];
 const EXPERT_COLORS = ["#2563eb", "#f97316", "#16a34a", "#9333ea", "#e11d48", "#0891b2", "#ca8a04", "#64748b"];
 const TORQUE_WARN = 0.9;
+const AB_COLORS = { a: "#2563eb", b: "#ea580c" }; // the robots' tints in the 3D view
 const RUN_GAP_S = 1.0; // a longer gap between stream messages (paused, fallen) breaks the plotted lines
 
 const app = {
@@ -60,6 +68,9 @@ const app = {
   now: {}, // latest readout values (from the stream, or a state answer)
   samples: [], // {wall, errors, gating} of simulated steps, last WINDOW_S seconds
   msgTimes: [], // page times (ms) of the stream messages of the last RATE_WINDOW_MS
+  bStepTimes: [], // page times (ms) of the messages carrying a new step of B (A/B mode)
+  lastBStep: null,
+  policies: [], // the policy list (with each one's atlas address)
   ws: null,
   wsRetry: 0,
   dirty: true,
@@ -272,6 +283,7 @@ async function start() {
   $("download-rrd").href = `/api/sessions/${st.id}/recording.rrd`;
   $("download-run-csv").href = `/api/sessions/${st.id}/run.csv`;
   $("download-run-json").href = `/api/sessions/${st.id}/run.json`;
+  $("download-run-csv-b").href = `/api/sessions/${st.id}/run.csv?side=b`;
   app.summaryStatus = null;
   buildOverride(st.arm_joints);
   applyState(st, true);
@@ -281,6 +293,50 @@ async function start() {
   // The 3D view's toggles are not in the state: make the server match the checkboxes.
   control("camera", { follow: $("camera-follow").checked });
   control("ghost", { visible: $("ghost").checked });
+  await applyDeepLink();
+}
+
+/** `?motion=<clip name>&t=<seconds>`: open that clip paused at that clip time. A clip this
+ * playground does not have changes nothing and is said in #link-message, as is a time that is no
+ * number (0 is used) or past the clip's end (its end is used). */
+async function applyDeepLink() {
+  const params = new URLSearchParams(location.search);
+  const name = params.get("motion");
+  const tText = params.get("t");
+  if (name === null && tText === null) return;
+  const problems = [];
+  let motion = app.session.motion;
+  if (name !== null) {
+    motion = app.motions.find((m) => m.name === name);
+    if (!motion) {
+      showLinkMessage(
+        `This link asks for the motion “${name}”, which this playground does not have: ` +
+          `nothing was changed. Pick a motion from the list (or upload it).`,
+      );
+      return;
+    }
+  }
+  let t = 0;
+  if (tText !== null) {
+    t = Number(tText);
+    if (tText.trim() === "" || !Number.isFinite(t) || t < 0) {
+      problems.push(`t=${tText} is not a time in seconds: opened at 0 s`);
+      t = 0;
+    } else if (t > motion.duration) {
+      problems.push(`t=${tText} is past the end of “${motion.name}” (${motion.duration.toFixed(2)} s): opened at its end`);
+      t = motion.duration;
+    }
+  }
+  const st = await control("open", { motion_id: motion.id, time: t });
+  if (!st) problems.push(`could not open “${motion.name}”: ${$("control-status").textContent}`);
+  showLinkMessage(problems.length ? `Link: ${problems.join("; ")}.` : "");
+}
+
+function showLinkMessage(text) {
+  const box = $("link-message");
+  box.textContent = text;
+  box.hidden = !text;
+  box.title = text ? "click to dismiss" : "";
 }
 
 /** The server no longer knows session `sid` (closed or reaped): start a new one, unless the page has
@@ -325,13 +381,15 @@ function applyState(st, initial = false) {
   $("mode").textContent = st.mode;
   const sim = st.mode === "sim"; // a kinematic state can still carry the last simulated step's values
   const stale = sim ? {} : { errors: null, gating: null, torque_ratio: null };
-  setReadouts({ ...st, motion: st.motion.name, ...stale });
+  setReadouts({ ...st, motion: st.motion.name, ...stale, b: st.ab ? st.ab.b : null });
   showGatingMessage(st.gating_message);
   $("errors-message").textContent = st.mode === "sim" ? "" : "kinematic: no errors";
   const rrd = $("download-rrd");
   rrd.classList.toggle("disabled", st.mode !== "sim");
   rrd.title = st.mode === "sim" ? "rerun recording of the last 60 s" : "simulated sessions only";
   $("queue-server").textContent = st.queue.length ? st.queue.map(motionName).join(" → ") : "empty";
+  renderAbState(st);
+  renderAtlasLinks();
   const p = st.policy;
   $("policy-info").textContent = p
     ? `runs with spec ${p.spec} · config ${p.config_name} · ${p.robot_variant}${p.description ? ` — ${p.description}` : ""}`
@@ -385,10 +443,17 @@ function connectStream() {
 }
 
 function onMessage(msg) {
-  app.msgTimes.push(performance.now());
-  setReadouts(msg);
-  if (msg.errors || msg.gating) {
-    app.samples.push({ wall: msg.wall, t: msg.motion_time, errors: msg.errors, gating: msg.gating });
+  const now = performance.now();
+  app.msgTimes.push(now);
+  const b = msg.ab ? msg.ab.b : null;
+  if (b && b.step !== app.lastBStep && b.errors) app.bStepTimes.push(now);
+  app.lastBStep = b ? b.step : null;
+  setReadouts({ ...msg, b });
+  if (msg.errors || msg.gating || (b && (b.errors || b.gating))) {
+    app.samples.push({
+      wall: msg.wall, t: msg.motion_time, errors: msg.errors, gating: msg.gating,
+      b: b && { errors: b.errors, gating: b.gating },
+    });
     const oldest = msg.wall - WINDOW_S - 1;
     let drop = 0;
     while (drop < app.samples.length && app.samples[drop].wall < oldest) drop++;
@@ -435,15 +500,29 @@ function renderReadouts() {
   let text = n.status || "…";
   if (n.reason) text += ` — ${n.reason}`;
   else if (n.status === "running" && n.playing === false) text += " (paused)";
+  const sides = n.ab || (app.session && app.session.ab);
+  if (sides && n.status === "running") {
+    const down = [["A", sides.a], ["B", sides.b]].filter(([, s]) => s && s.status !== "running");
+    if (down.length) text += ` · ${down.map(([k, s]) => `${k} ${s.status}: ${s.reason}`).join(" · ")}`;
+  }
   status.textContent = text;
   status.className = n.status || "";
   for (const { key, digits } of ERRORS) $(`err-${key}`).textContent = n.errors ? fmt(n.errors[key], digits) : "—";
+  const ab = Boolean(app.session && app.session.ab);
+  for (const { key, digits } of ERRORS) {
+    const out = $(`err-b-${key}`);
+    out.hidden = !ab;
+    out.textContent = ab ? `B ${n.b && n.b.errors ? fmt(n.b.errors[key], digits) : "—"}` : "";
+  }
   $("gating-values").textContent = n.gating ? n.gating.map((g) => g.toFixed(2)).join(" ") : "—";
   renderTorqueMax(n.torque_ratio);
   renderTimeline(n);
   const cutoff = performance.now() - RATE_WINDOW_MS; // messages arrive in bursts when the page is busy
   while (app.msgTimes.length && app.msgTimes[0] < cutoff) app.msgTimes.shift();
   $("msg-rate").textContent = Math.round((app.msgTimes.length * 1000) / RATE_WINDOW_MS);
+  while (app.bStepTimes.length && app.bStepTimes[0] < cutoff) app.bStepTimes.shift();
+  $("msg-rate-b-box").hidden = !ab;
+  $("msg-rate-b").textContent = Math.round((app.bStepTimes.length * 1000) / RATE_WINDOW_MS);
 }
 
 function renderTorqueMax(ratio) {
@@ -555,25 +634,32 @@ function drawGating() {
   if (canvas.hidden) return;
   const { ctx, w, h } = fitCanvas(canvas);
   drawTimeGrid(ctx, w, h);
-  const pts = app.samples.filter((s) => s.gating);
+  const ab = Boolean(app.session && app.session.ab);
+  const pts = app.samples.filter((s) => s.gating || (ab && s.b && s.b.gating));
+  canvas.dataset.series = "";
   if (pts.length < 2) return noData(ctx, w, h, app.session && app.session.mode === "sim" ? "waiting for data" : "");
-  const n = pts[pts.length - 1].gating.length;
-  updateLegend(n);
   const newest = pts[pts.length - 1].wall;
   const pad = 2;
   const y = (v) => pad + (h - 2 * pad) * (1 - v);
-  for (const run of runs(pts)) {
-    let lower = run.map(() => 0);
-    for (let k = 0; k < n; k++) {
-      const upper = run.map((p, i) => lower[i] + (p.gating[k] || 0));
-      ctx.beginPath();
-      run.forEach((p, i) => ctx.lineTo(xOf(p.wall, newest, w), y(upper[i])));
-      for (let i = run.length - 1; i >= 0; i--) ctx.lineTo(xOf(run[i].wall, newest, w), y(lower[i]));
-      ctx.closePath();
-      ctx.fillStyle = expertColor(k, 0.75);
-      ctx.fill();
-      lower = upper;
+  if (ab) {
+    drawGatingLines(ctx, pts, newest, w, y);
+  } else {
+    const n = pts[pts.length - 1].gating.length;
+    updateLegend(n);
+    for (const run of runs(pts)) {
+      let lower = run.map(() => 0);
+      for (let k = 0; k < n; k++) {
+        const upper = run.map((p, i) => lower[i] + (p.gating[k] || 0));
+        ctx.beginPath();
+        run.forEach((p, i) => ctx.lineTo(xOf(p.wall, newest, w), y(upper[i])));
+        for (let i = run.length - 1; i >= 0; i--) ctx.lineTo(xOf(run[i].wall, newest, w), y(lower[i]));
+        ctx.closePath();
+        ctx.fillStyle = expertColor(k, 0.75);
+        ctx.fill();
+        lower = upper;
+      }
     }
+    canvas.dataset.series = "A";
   }
   ctx.strokeStyle = "rgba(0,0,0,.25)";
   ctx.setLineDash([3, 3]);
@@ -582,6 +668,34 @@ function drawGating() {
   ctx.lineTo(w, y(0.5));
   ctx.stroke();
   ctx.setLineDash([]);
+}
+
+/** A/B: every expert's weight as a line, A solid and B dashed, in the expert's colour (stacked
+ * areas of two policies would hide each other). */
+function drawGatingLines(ctx, pts, newest, w, y) {
+  const drawn = [];
+  let experts = 0;
+  for (const [side, dash] of [["a", []], ["b", [5, 3]]]) {
+    const of = (p) => (side === "a" ? p.gating : p.b && p.b.gating);
+    const mine = pts.filter(of);
+    if (mine.length < 2) continue;
+    const n = of(mine[mine.length - 1]).length;
+    experts = Math.max(experts, n);
+    ctx.setLineDash(dash);
+    ctx.lineWidth = 1.5;
+    for (const run of runs(mine)) {
+      for (let k = 0; k < n; k++) {
+        ctx.strokeStyle = expertColor(k, 0.9);
+        ctx.beginPath();
+        run.forEach((p) => ctx.lineTo(xOf(p.wall, newest, w), y(of(p)[k] || 0)));
+        ctx.stroke();
+      }
+    }
+    drawn.push(side.toUpperCase());
+  }
+  ctx.setLineDash([]);
+  updateLegend(experts);
+  $("gating-plot").dataset.series = drawn.join(",");
 }
 
 function expertColor(k, alpha = 1) {
@@ -614,20 +728,31 @@ function noData(ctx, w, h, text) {
 }
 
 function drawErrorChart(key, color) {
-  const { ctx, w, h } = fitCanvas($(`plot-${key}`));
+  const canvas = $(`plot-${key}`);
+  const { ctx, w, h } = fitCanvas(canvas);
   drawTimeGrid(ctx, w, h);
-  const pts = app.samples.filter((s) => s.errors && Number.isFinite(s.errors[key]));
-  if (pts.length < 2) return;
-  const newest = pts[pts.length - 1].wall;
-  const top = niceMax(Math.max(...pts.map((p) => p.errors[key])));
+  const ab = Boolean(app.session && app.session.ab);
+  // In A/B mode A and B take the robots' tints (B dashed); alone, A keeps the chart's own colour.
+  const series = [{ name: "A", color: ab ? AB_COLORS.a : color, dash: [], of: (p) => p.errors }];
+  if (ab) series.push({ name: "B", color: AB_COLORS.b, dash: [5, 3], of: (p) => p.b && p.b.errors });
+  const sets = series.map((sr) => ({ ...sr, pts: app.samples.filter((p) => sr.of(p) && Number.isFinite(sr.of(p)[key])) }));
+  const shown = sets.filter((sr) => sr.pts.length >= 2);
+  canvas.dataset.series = shown.map((sr) => sr.name).join(",");
+  if (!shown.length) return;
+  const newest = Math.max(...shown.map((sr) => sr.pts[sr.pts.length - 1].wall));
+  const top = niceMax(Math.max(...shown.flatMap((sr) => sr.pts.map((p) => sr.of(p)[key]))));
   const pad = 3;
-  ctx.strokeStyle = color;
   ctx.lineWidth = 1.5;
-  for (const run of runs(pts)) {
-    ctx.beginPath();
-    run.forEach((p) => ctx.lineTo(xOf(p.wall, newest, w), pad + (h - 2 * pad) * (1 - p.errors[key] / top)));
-    ctx.stroke();
+  for (const sr of shown) {
+    ctx.strokeStyle = sr.color;
+    ctx.setLineDash(sr.dash);
+    for (const run of runs(sr.pts)) {
+      ctx.beginPath();
+      run.forEach((p) => ctx.lineTo(xOf(p.wall, newest, w), pad + (h - 2 * pad) * (1 - sr.of(p)[key] / top)));
+      ctx.stroke();
+    }
   }
+  ctx.setLineDash([]);
   ctx.fillStyle = "#6b7280";
   ctx.font = "9px system-ui, sans-serif";
   ctx.fillText(`${top}`, 2, 10);
@@ -699,15 +824,123 @@ async function loadPolicies() {
     return;
   }
   app.policyMessage = data.message;
+  app.policies = data.policies;
   const select = $("policy-select");
-  const options = [new Option("none (kinematic)", "none")];
-  for (const p of data.policies) {
+  const label = (p) => {
     const tags = [p.kind, p.spec, p.has_gating ? "MoE" : null, p.source === "uploaded" ? "uploaded" : null];
-    options.push(new Option(`${p.name} · ${tags.filter(Boolean).join(" · ")}`, p.id));
-  }
-  select.replaceChildren(...options);
+    return `${p.name} · ${tags.filter(Boolean).join(" · ")}`;
+  };
+  select.replaceChildren(new Option("none (kinematic)", "none"), ...data.policies.map((p) => new Option(label(p), p.id)));
   select.value = app.session && app.session.policy ? app.session.policy.id : "none";
+  const b = $("ab-policy-select");
+  const picked = b.value;
+  b.replaceChildren(...data.policies.map((p) => new Option(label(p), p.id)));
+  if (app.session && app.session.ab) b.value = app.session.ab.policy.id;
+  else if (picked) b.value = picked;
+  else {
+    // B: another policy than A's when there is one
+    const a = app.session && app.session.policy ? app.session.policy.id : null;
+    const other = data.policies.find((p) => p.id !== a);
+    if (other) b.value = other.id;
+  }
   updateBanner();
+  renderAtlasLinks();
+}
+
+/** "Expert atlas" beside the gating panel, for the current policy (and B's) when it has one. */
+function renderAtlasLinks() {
+  const st = app.session;
+  const show = (id, policy, title) => {
+    const entry = policy && app.policies.find((p) => p.id === policy.id);
+    const link = $(id);
+    link.hidden = !(entry && entry.atlas);
+    if (entry && entry.atlas) {
+      link.href = entry.atlas;
+      link.title = `${title}: what each expert of ${entry.name} does`;
+    }
+  };
+  show("atlas-link", st && st.policy, "expert atlas");
+  show("atlas-link-b", st && st.ab && st.ab.policy, "expert atlas of B");
+}
+
+// ---------------------------------------------------------------------------------------------
+// A/B
+
+/** Take in the A/B part of a session state: the toggle, B's picker and the view's settings, legends. */
+function renderAbState(st) {
+  const ab = st.ab;
+  if (!app.abBusy) $("ab-toggle").checked = Boolean(ab);
+  $("ab-box").hidden = !$("ab-toggle").checked;
+  if (ab) {
+    $("ab-policy-select").value = ab.policy.id;
+    $("ab-show").value = ab.show;
+    if (!app.abOffsetMoving) {
+      $("ab-offset").value = ab.offset;
+      $("ab-offset-value").textContent = `${Number(ab.offset).toFixed(1)} m`;
+    }
+  }
+  if (st.ab_message && st.ab_message !== app.abMessageShown) {
+    app.abMessageShown = st.ab_message;
+    setStatus("ab-status", st.ab_message, "error");
+  }
+  const aName = st.policy ? st.policy.name : "kinematic";
+  $("ab-legend").hidden = !ab;
+  $("ab-legend-a").textContent = `A ${aName}`;
+  $("ab-legend-b").textContent = ab ? `B ${ab.policy.name}` : "B";
+  for (const id of ["gating-ab-legend", "errors-ab-legend"]) {
+    const legend = $(id);
+    legend.hidden = !ab;
+    if (ab) {
+      const item = (side, text) => {
+        const span = document.createElement("span");
+        const line = document.createElement("i");
+        line.className = `line ${side}`;
+        span.append(line, text);
+        return span;
+      };
+      const key = `${aName}|${ab.policy.name}`;
+      if (legend.dataset.key !== key) {
+        legend.dataset.key = key;
+        legend.replaceChildren(item("a", `A ${aName}`), item("b", `B ${ab.policy.name}`));
+      }
+    }
+  }
+  $("download-run-csv-b").hidden = !ab;
+}
+
+/** Turn A/B on with the picked B policy (or switch B), or off. The session loads B while A runs on. */
+async function setAb(on) {
+  const policyId = $("ab-policy-select").value;
+  if (on && !policyId) {
+    setStatus("ab-status", "no policy to compare with: upload one first", "error");
+    $("ab-toggle").checked = false;
+    $("ab-box").hidden = true;
+    return;
+  }
+  const resume = app.now.playing !== false || stopped();
+  app.abBusy = true;
+  $("ab-toggle").disabled = $("ab-policy-select").disabled = true;
+  setStatus("ab-status", on ? "loading B…" : "");
+  try {
+    const st = await control("ab", on ? { policy_id: policyId } : {});
+    if (!st) {
+      // B could not start: A runs on as it was, and the reason is shown here
+      setStatus("ab-status", $("control-status").textContent.replace(/^ab failed: /, "B could not start: "), "error");
+      setStatus("control-status", "");
+      return;
+    }
+    app.samples = [];
+    if (on) {
+      setStatus("ab-status", `A ${st.policy ? st.policy.name : "—"} vs B ${st.ab.policy.name}: same motion, same start, in lockstep`, "ok");
+      if (resume && !st.playing) await control("play");
+    } else {
+      setStatus("ab-status", "");
+    }
+  } finally {
+    app.abBusy = false;
+    $("ab-toggle").disabled = $("ab-policy-select").disabled = false;
+    if (app.session) renderAbState(app.session);
+  }
 }
 
 async function switchPolicy(policyId) {
@@ -974,6 +1207,7 @@ function renderSummary(s) {
     box.replaceChildren(el("div", s && s.mode === "kinematic" ? "kinematic playback: nothing simulated" : "no simulated steps yet"));
     return;
   }
+  if (s.ab) return renderAbSummary(box, s, s.ab);
   const pct = (v) => (v === null || v === undefined ? "—" : `${(100 * v).toFixed(1)} %`);
   const head = el(
     "div",
@@ -1005,6 +1239,37 @@ function renderSummary(s) {
     .join(", ");
   if (joints) rows.push(el("div", `peak torque / limit: ${joints}`));
   if (s.truncated) rows.push(el("div", "rows past the first hour are summarised but not exported"));
+  box.replaceChildren(...rows);
+}
+
+/** A/B: each side's completion and falls, and the errors of both side by side. */
+function renderAbSummary(box, a, b) {
+  const pct = (v) => (v === null || v === undefined ? "—" : `${(100 * v).toFixed(1)} %`);
+  const line = (name, s) =>
+    el(
+      "div",
+      `${name} ${s.policy}: ${s.seconds.toFixed(1)} s simulated · completion ${pct(s.completion)} · ` +
+        `${s.falls.length ? `fell at ${s.falls[0].clip_time.toFixed(2)} s (${s.falls[0].reason})` : "no falls"}` +
+        `${s.falls.length > 1 ? `, ${s.falls.length} falls` : ""}`,
+      s.falls.length ? "bad" : "good",
+    );
+  const rows = [el("div", a.motions.join(" → ")), line("A", a), line("B", b)];
+  const table = document.createElement("table");
+  table.className = "summary-table";
+  const head = document.createElement("tr");
+  head.append(el("th", "error"), el("th", "A mean"), el("th", "A max"), el("th", "B mean", "b"), el("th", "B max", "b"));
+  table.append(head);
+  for (const { key, unit, digits } of ERRORS) {
+    const ea = a.errors[key] || {};
+    const eb = b.errors[key] || {};
+    const tr = document.createElement("tr");
+    tr.append(el("td", `${key} (${unit})`), el("td", fmt(ea.mean, digits)), el("td", fmt(ea.max, digits)),
+      el("td", fmt(eb.mean, digits), "b"), el("td", fmt(eb.max, digits), "b"));
+    table.append(tr);
+  }
+  rows.push(table);
+  const peak = (s) => (s.max_torque_ratio === null || s.max_torque_ratio === undefined ? "—" : `${(100 * s.max_torque_ratio).toFixed(0)} %`);
+  rows.push(el("div", `peak torque / limit: A ${peak(a)} · B ${peak(b)}`));
   box.replaceChildren(...rows);
 }
 
@@ -1167,13 +1432,34 @@ function sendRandomPush() {
 function bindControls() {
   $("policy-select").addEventListener("change", (ev) => switchPolicy(ev.target.value));
   $("policy-upload").addEventListener("click", uploadPolicy);
+  $("ab-toggle").addEventListener("change", (ev) => {
+    $("ab-box").hidden = !ev.target.checked;
+    setAb(ev.target.checked);
+  });
+  $("ab-policy-select").addEventListener("change", () => {
+    if ($("ab-toggle").checked) setAb(true);
+  });
+  const sendOffset = latestOnly(async (v) => {
+    await control("ab_view", { offset: v });
+  });
+  $("ab-offset").addEventListener("input", () => {
+    const v = Number($("ab-offset").value);
+    $("ab-offset-value").textContent = `${v.toFixed(1)} m`;
+    app.abOffsetMoving = true;
+    clearTimeout(app.abOffsetTimer);
+    app.abOffsetTimer = setTimeout(() => (app.abOffsetMoving = false), 1000);
+    if (app.session && app.session.ab) sendOffset(v);
+  });
+  $("ab-show").addEventListener("change", (ev) => control("ab_view", { show: ev.target.value }));
+  $("link-message").addEventListener("click", () => showLinkMessage(""));
 
   $("motion-search").addEventListener("input", debounce(loadMotions, 200));
   $("motion-category").addEventListener("change", loadMotions);
   $("motion-select").addEventListener("change", (ev) => switchMotion(ev.target.value));
   $("motion-upload").addEventListener("change", uploadMotion);
   $("summary-refresh").addEventListener("click", () => loadSummary());
-  for (const [id, label] of [["download-run-csv", "run.csv"], ["download-run-json", "run.json"]]) {
+  for (const [id, label] of [["download-run-csv", "run.csv"], ["download-run-json", "run.json"],
+                             ["download-run-csv-b", "run-b.csv"]]) {
     $(id).addEventListener("click", (ev) => {
       ev.preventDefault();
       downloadWithProgress(ev.currentTarget, label);

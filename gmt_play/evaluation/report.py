@@ -1,12 +1,11 @@
-"""Evaluation reports: report.json, report.csv and a self-contained report.html with plots."""
+"""Evaluation reports: report.json, report.csv and report.html, whose plots are PNG files beside it."""
 
 from __future__ import annotations
 
-import base64
 import csv
 import html
-import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -45,20 +44,24 @@ def write_reports(out: Path, results: list[ClipResult], config: dict) -> dict:
         w.writeheader()
         for row in report["clips"]:
             w.writerow(row)
-    (out / "report.html").write_text(render_html(report, results))
+    (out / "report.html").write_text(render_html(report, results, out))
     return report
 
 
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+PLOT_PREFIX = "report_plot_"  # the PNG files report.html links, beside it
+
+
+def _png(fig, out: Path, name: str) -> str:
+    """Save the figure as `out`/report_plot_<name>.png; returns the file name report.html links."""
     import matplotlib.pyplot as plt
 
+    file = PLOT_PREFIX + re.sub(r"[^A-Za-z0-9_.-]+", "_", name) + ".png"
+    fig.savefig(out / file, format="png", dpi=90, bbox_inches="tight")
     plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+    return file
 
 
-def _plots(results: list[ClipResult]) -> list[tuple[str, str]]:
+def _plots(results: list[ClipResult], out: Path) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -76,7 +79,7 @@ def _plots(results: list[ClipResult]) -> list[tuple[str, str]]:
         axes[1].set_xlabel("time (s)")
         if len(default) <= 12:
             axes[0].legend(fontsize=7, ncol=2)
-        plots.append(("Tracking error over time", _png(fig)))
+        plots.append(("Tracking error over time", _png(fig, out, "tracking_error")))
         values = [r.summary.get("E_mpkpe", np.nan) for r in default]
         p, e = top_percentile_curve(np.array(values))
         fig, ax = plt.subplots(figsize=(6, 3.5))
@@ -84,9 +87,9 @@ def _plots(results: list[ClipResult]) -> list[tuple[str, str]]:
         ax.set_xlabel("top percentile of clips (%)")
         ax.set_ylabel("E_mpkpe (mm)")
         ax.set_title("Top-percentile tracking error")
-        plots.append(("Top-percentile error over clips", _png(fig)))
+        plots.append(("Top-percentile error over clips", _png(fig, out, "top_percentile")))
         gated = [r for r in default if "gating" in r.series]
-        for r in gated[:8]:
+        for k, r in enumerate(gated[:8]):
             g = np.array(r.series["gating"])
             fig, ax = plt.subplots(figsize=(9, 2.6))
             ax.stackplot(r.series["time"], g.T, labels=[f"expert {i}" for i in range(g.shape[1])])
@@ -94,7 +97,9 @@ def _plots(results: list[ClipResult]) -> list[tuple[str, str]]:
             ax.set_xlabel("time (s)")
             ax.set_ylabel("gating weight")
             ax.legend(fontsize=7, loc="upper right", ncol=min(g.shape[1], 8))
-            plots.append((f"Gating weights: {Path(r.motion).stem}", _png(fig)))
+            plots.append(
+                (f"Gating weights: {Path(r.motion).stem}", _png(fig, out, f"gating_{k}_{Path(r.motion).stem}"))
+            )
     return plots
 
 
@@ -104,7 +109,12 @@ def _fmt(v) -> str:
     return html.escape(str(v))
 
 
-def render_html(report: dict, results: list[ClipResult]) -> str:
+def render_html(report: dict, results: list[ClipResult], out: Path, plots_note: str | None = None) -> str:
+    """The page; its plots are drawn from `results` and written to `out` as PNG files (those of an
+    earlier report removed); `plots_note` says where they come from when that is not `report`'s run."""
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in out.glob(PLOT_PREFIX + "*.png"):
+        stale.unlink()
     head = "".join(f"<th>{k}{' (' + UNITS[k] + ')' if k in UNITS else ''}</th>" for k in TABLE_KEYS)
     agg = report["aggregate"]
     parts = [
@@ -141,8 +151,10 @@ def render_html(report: dict, results: list[ClipResult]) -> str:
             + f"<td>{html.escape(str(c.get('reason')))}</td></tr>"
         )
     parts.append("</table>")
-    for title, src in _plots(results):
-        parts.append(f"<h2>{html.escape(title)}</h2><img src='{src}' alt='{html.escape(title)}'>")
+    if plots_note:
+        parts.append(f"<p><em>{html.escape(plots_note)}</em></p>")
+    for title, src in _plots(results, out):
+        parts.append(f"<h2>{html.escape(title)}</h2><img src='{html.escape(src)}' alt='{html.escape(title)}'>")
     if not any("gating" in r.series for r in results):
         parts.append("<p>This policy has no gating output.</p>")
     parts.append(f"<h2>Aggregate</h2><pre>{html.escape(json.dumps(agg, indent=1, default=float))}</pre>")

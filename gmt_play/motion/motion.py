@@ -149,12 +149,13 @@ def concatenate(motions: list[Motion], name: str = "concat", align: bool = True)
                 body_pos=None,
             )
         parts.append(m)
-    keep_bodies = all(p.body_pos is not None and p.body_names == first.body_names for p in parts)
+    bodies = [p.body_pos for p in parts if p.body_pos is not None]
+    keep_bodies = len(bodies) == len(parts) and all(p.body_names == first.body_names for p in parts)
     return first.copy(
         root_pos=np.concatenate([p.root_pos for p in parts]),
         root_quat_wxyz=np.concatenate([p.root_quat_wxyz for p in parts]),
         joint_pos=np.concatenate([p.joint_pos for p in parts]),
-        body_pos=np.concatenate([p.body_pos for p in parts]) if keep_bodies else None,
+        body_pos=np.concatenate(bodies) if keep_bodies else None,
         body_names=first.body_names if keep_bodies else None,
         name=name,
         source=", ".join(p.name for p in motions),

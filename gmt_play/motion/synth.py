@@ -1,4 +1,4 @@
-"""Keyframe-to-motion synthesis: smooth targets plus per-frame whole-body IK (mink) on the built-in G1.
+"""Keyframe-to-motion synthesis: smooth targets plus per-frame whole-body IK on the built-in G1.
 
 A clip is a `ClipSpec`: where the feet stand and when they step, the pelvis height and
 orientation, a centre-of-mass (CoM) offset, optional hand positions and joint-space posture
@@ -7,22 +7,22 @@ offsets. Each is a `Track` of keyframes blended with minimum-jerk curves, plus o
 into per-frame targets, solves IK frame by frame (warm-started from the previous frame) and
 returns a 23-DoF `Motion`; `assess` measures what the shipped-motion checks care about.
 
-IK tasks per frame (all solved together as one weighted least-squares QP with joint limits):
-  * both feet: `FrameTask` on the ankle-roll bodies, position and orientation, highest weight;
-    stance feet are flat with the sole on z = 0, swing feet follow a lift-and-place curve;
-  * pelvis: `FrameTask` for orientation only, plus a world-frame `PointTask` for its height (and
-    x/y in "pelvis" balance mode): a FrameTask weights its position error in the body frame,
-    which would mix height with x/y once the pelvis tilts;
-  * balance, "com" mode: `ComTask` on x/y only, following the support path (over the stance
+IK tasks per frame (all solved together as one weighted least-squares QP with joint limits, by
+the shared `motion.ik.TaskQP`, iterated to convergence):
+  * both feet: the ankle-roll body origins' positions and the bodies' orientations, highest
+    weight; stance feet are flat with the sole on z = 0, swing feet follow a lift-and-place curve;
+  * pelvis: its orientation, plus its origin's world-frame height (and x/y in "pelvis" balance
+    mode) as a point task with a cost per world axis;
+  * balance, "com" mode: the CoM on x/y only, following the support path (over the stance
     foot, between the feet in double support), so quasi-static clips are statically balanced;
     "pelvis" mode (walking): frame 0 is solved like that, then the pelvis follows the
     same path, shifted by its frame-0 offset from the CoM. Holding the CoM exactly on a smooth
     path makes the pelvis surge and stall as the swing leg's mass moves forward; a walking
     pelvis should move smoothly, and the CoM then stays within a centimetre or two of the path;
-  * hands: position-only `FrameTask`s on the `key_*_hand` sites, when the spec has them;
-  * posture: `PostureTask` toward the GMT default pose plus the spec's offsets (resolves the
+  * hands: positions of the `key_*_hand` sites, when the spec has them;
+  * posture: a regulariser toward the GMT default pose plus the spec's offsets (resolves the
     remaining redundancy: waist, arms, knee direction);
-  * `ConfigurationLimit` with a small margin keeps every joint inside its range.
+  * joint limits with a small margin keep every joint inside its range.
 """
 
 from __future__ import annotations
@@ -31,29 +31,23 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import mink
 import mujoco
 import numpy as np
 
 from gmt_play import quat
+from gmt_play.motion.ik import TaskQP, posture_costs
+from gmt_play.motion.kinematics import SOLE_DEPTH, collision_geoms, geom_bottoms
 from gmt_play.motion.motion import Motion
+from gmt_play.motion.smoothing import gaussian_smooth, minimum_jerk
 from gmt_play.robot.mjcf import ModelOptions
 from gmt_play.robot.presets import get_preset
 from gmt_play.robot.robot import Robot, load_robot
 
 FEET = ("left", "right")
 FOOT_BODIES = {"left": "left_ankle_roll_link", "right": "right_ankle_roll_link"}
-# The ankle-roll origin sits this far above the sole bottom when the foot is flat (sole capsules).
-SOLE_DEPTH = 0.035
 # Where the CoM goes over a foot, ahead of the ankle-roll origin: inside the sole (-6..13.5 cm),
 # a little behind its middle, like a standing human's centre of pressure.
 COM_AHEAD_OF_ANKLE = 0.03
-
-
-def minimum_jerk(s: np.ndarray) -> np.ndarray:
-    """0 -> 1 with zero velocity and acceleration at both ends (s clipped to [0, 1])."""
-    s = np.clip(s, 0.0, 1.0)
-    return s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
 
 
 def _ramp_envelope(t: np.ndarray, start: float, end: float, ramp: float) -> np.ndarray:
@@ -179,10 +173,10 @@ class IKConfig:
     posture_arm_cost: float = 0.5
     damping: float = 1e-4
     limit_margin: float = 0.01  # rad kept away from every joint limit
+    joint_limit_gain: float = 0.95  # share of the way to a (margin-reduced) limit one iteration may go
     iterations: int = 30  # per frame, warm-started
     first_frame_iterations: int = 300
     tolerance: float = 1e-7  # stop a frame's iterations when the largest update is below this
-    solver: str = "daqp"
 
 
 @dataclass
@@ -207,19 +201,6 @@ def _rot2(yaw: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate 2-D vectors v (..., 2) by yaw (...)."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
-def gaussian_smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """Gaussian filter along axis 0 with edge padding (so held start/end values stay put)."""
-    if sigma_frames <= 0:
-        return x.copy()
-    half = int(math.ceil(3 * sigma_frames))
-    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_frames) ** 2)
-    k /= k.sum()
-    flat = x.reshape(x.shape[0], -1)
-    padded = np.pad(flat, ((half, half), (0, 0)), mode="edge")
-    out = np.stack([np.convolve(padded[:, i], k, mode="valid") for i in range(flat.shape[1])], axis=1)
-    return out.reshape(x.shape)
 
 
 def foot_trajectory(start: FootPose, steps: Sequence[Step], times: np.ndarray, lift_delay: float = 0.15):
@@ -330,110 +311,62 @@ def build_targets(robot: Robot, spec: ClipSpec) -> Targets:
     )
 
 
-class PointTask(mink.Task):
-    """World-frame position of one body's origin, with a cost per world axis (0 = free)."""
-
-    k: int = 3
-
-    def __init__(self, model: mujoco.MjModel, body: str, cost: Sequence[float], gain: float = 1.0):
-        super().__init__(cost=np.asarray(cost, dtype=np.float64).copy(), gain=gain, lm_damping=0.0)
-        self.body_id = model.body(body).id
-        self.target = np.zeros(3)
-        self._jac = np.zeros((3, model.nv))
-
-    def set_target(self, pos: np.ndarray) -> None:
-        self.target = np.asarray(pos, dtype=np.float64).copy()
-
-    def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
-        return configuration.data.xpos[self.body_id] - self.target
-
-    def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
-        mujoco.mj_jacBody(configuration.model, configuration.data, self._jac, None, self.body_id)
-        return self._jac.copy()
-
-
-def _se3(quat_wxyz: np.ndarray, pos: np.ndarray) -> mink.SE3:
-    return mink.SE3(wxyz_xyz=np.concatenate([quat_wxyz, pos]))
-
-
-def _posture_cost(robot: Robot, cfg: IKConfig) -> np.ndarray:
-    cost = np.zeros(robot.model.nv)
-    for name, dof in zip(robot.joint_names, robot.dof_adr, strict=True):
-        if "hip" in name or "knee" in name or "ankle" in name:
-            cost[dof] = cfg.posture_leg_cost
-        elif "waist" in name:
-            cost[dof] = cfg.posture_waist_cost
-        else:
-            cost[dof] = cfg.posture_arm_cost
-    return cost
-
-
 def solve_ik(robot: Robot, targets: Targets, cfg: IKConfig) -> np.ndarray:
     """(T, nq) configurations, one differential-IK solve to convergence per frame."""
     model = robot.model
-    conf = mink.Configuration(model)
+    feet = [robot.body_id(FOOT_BODIES[side]) for side in FEET]
+    pelvis = robot.body_id("pelvis")
+    sites = [model.site(site).id for site in targets.hands]
+    # Points: the feet's and the pelvis's origins, then the hand sites; rotations: feet, pelvis.
+    qp = TaskQP(
+        robot,
+        [*feet, pelvis, *model.site_bodyid[sites]],
+        np.concatenate([np.zeros((3, 3)), model.site_pos[sites]]),
+        [*feet, pelvis],
+        posture_costs(robot, cfg.posture_leg_cost, cfg.posture_waist_cost, cfg.posture_arm_cost),
+        cfg.damping,
+        com=True,
+        joint_limit_gain=cfg.joint_limit_gain,
+        limit_margin=cfg.limit_margin,
+    )
+    qp.point_w2[:2] = cfg.foot_position_cost**2
+    qp.point_w2[2] = (0.0, 0.0, cfg.pelvis_height_cost**2)
+    qp.rotation_w2[:2] = cfg.foot_orientation_cost**2
+    qp.rotation_w2[2] = cfg.pelvis_orientation_cost**2
+    qp.com_w2[:] = (cfg.com_cost**2, cfg.com_cost**2, 0.0)
+
     q0 = model.key_qpos[model.key("home").id].copy()  # GMT default pose
     q0[:2] = targets.com_xy[0]
     q0[2] = targets.pelvis_z[0]
     q0[3:7] = targets.pelvis_quat[0]
-    conf.update(q0)
-
-    feet = [
-        mink.FrameTask(FOOT_BODIES[side], "body", cfg.foot_position_cost, cfg.foot_orientation_cost) for side in FEET
-    ]
-    pelvis = mink.FrameTask("pelvis", "body", position_cost=0.0, orientation_cost=cfg.pelvis_orientation_cost)
-    pelvis_point = PointTask(model, "pelvis", (0.0, 0.0, cfg.pelvis_height_cost))
-    com = mink.ComTask(cost=np.array([cfg.com_cost, cfg.com_cost, 0.0]))
-    hands = {site: mink.FrameTask(site, "site", 0.0, 0.0) for site in targets.hands}
-    posture = mink.PostureTask(model, cost=_posture_cost(robot, cfg))
-    tasks: list[mink.Task] = [*feet, pelvis, pelvis_point, com, *hands.values(), posture]
-    limits = [mink.ConfigurationLimit(model, min_distance_from_limits=cfg.limit_margin)]
-
-    posture_q = q0.copy()
+    qp.set_q(q0)
+    qp.reference[:] = q0
+    rotations = np.empty((3, 4))
     pelvis_offset = np.zeros(2)  # "pelvis" mode: pelvis minus CoM at frame 0, in the heading frame
     out = np.empty((targets.times.size, model.nq))
     for t in range(targets.times.size):
-        for i, task in enumerate(feet):
-            foot_quat = quat.from_euler_xyz(0.0, 0.0, targets.foot_yaw[t, i])
-            task.set_target(_se3(foot_quat, targets.foot_pos[t, i]))
-        pelvis.set_target(_se3(targets.pelvis_quat[t], np.zeros(3)))
+        qp.point_target[:2] = targets.foot_pos[t]
         shifted = targets.com_xy[t] + _rot2(targets.heading[t], pelvis_offset)
-        pelvis_point.set_target(np.array([*shifted, targets.pelvis_z[t]]))
-        com.set_target(np.array([*targets.com_xy[t], 0.0]))
-        for site, task in hands.items():
-            task.set_position_cost(targets.hand_costs[site][t])
-            task.set_target(_se3(np.array([1.0, 0.0, 0.0, 0.0]), targets.hands[site][t]))
-        posture_q[robot.qpos_adr] = targets.posture[t]
-        posture.set_target(posture_q)
+        qp.point_target[2] = (*shifted, targets.pelvis_z[t])
+        for i, site in enumerate(targets.hands):
+            qp.point_target[3 + i] = targets.hands[site][t]
+            qp.point_w2[3 + i] = targets.hand_costs[site][t] ** 2
+        rotations[:2] = quat.from_euler_xyz(0.0, 0.0, targets.foot_yaw[t])
+        rotations[2] = targets.pelvis_quat[t]
+        qp.set_rotation_targets(rotations)
+        qp.com_target[:2] = targets.com_xy[t]
+        qp.reference[robot.qpos_adr] = targets.posture[t]
         for _ in range(cfg.first_frame_iterations if t == 0 else cfg.iterations):
-            v = mink.solve_ik(conf, tasks, 1.0, cfg.solver, damping=cfg.damping, limits=limits)
-            conf.integrate_inplace(v, 1.0)
-            if np.max(np.abs(v)) < cfg.tolerance:
+            if np.max(np.abs(qp.iterate())) < cfg.tolerance:
                 break
-        out[t] = conf.q
+        out[t] = qp.data.qpos
         if t == 0 and targets.balance == "pelvis":
             # From here on the pelvis carries the path; the CoM task is switched off.
-            world = conf.data.xpos[model.body("pelvis").id, :2] - conf.data.subtree_com[1, :2]
+            world = qp.data.xpos[pelvis, :2] - qp.data.subtree_com[pelvis, :2]
             pelvis_offset = _rot2(-targets.heading[0], world)
-            pelvis_point.cost[:] = (cfg.pelvis_xy_cost, cfg.pelvis_xy_cost, cfg.pelvis_height_cost)
-            com.cost[:] = 0.0
+            qp.point_w2[2] = cfg.pelvis_xy_cost**2, cfg.pelvis_xy_cost**2, cfg.pelvis_height_cost**2
+            qp.com_w2[:] = 0.0
     return out
-
-
-def _collision_geoms(model: mujoco.MjModel, bodies: Sequence[int] | None = None) -> np.ndarray:
-    mask = (model.geom_group == 3) & (model.geom_bodyid > 0)
-    if bodies is not None:
-        mask &= np.isin(model.geom_bodyid, bodies)
-    return np.nonzero(mask)[0]
-
-
-def geom_bottoms(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    """Lowest z of each geom (capsules exactly, anything else by its bounding sphere)."""
-    pos = data.geom_xpos[geoms]
-    radius = model.geom_size[geoms, 0]
-    axis_z = data.geom_xmat[geoms].reshape(-1, 3, 3)[:, 2, 2] * model.geom_size[geoms, 1]
-    capsule = model.geom_type[geoms] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)  # int: an enum compare costs ~0.1 ms
-    return pos[:, 2] - np.where(capsule, np.abs(axis_z), 0.0) - radius
 
 
 @dataclass
@@ -451,8 +384,8 @@ def forward(robot: Robot, qpos: np.ndarray) -> Kinematics:
     model = robot.model
     data = mujoco.MjData(model)
     foot_ids = [model.body(FOOT_BODIES[s]).id for s in FEET]
-    all_geoms = _collision_geoms(model)
-    foot_geoms = [_collision_geoms(model, [b]) for b in foot_ids]
+    all_geoms = collision_geoms(model)
+    foot_geoms = [collision_geoms(model, [b]) for b in foot_ids]
     n = qpos.shape[0]
     lowest, sole_min, sole_max = np.empty(n), np.empty((n, 2)), np.empty((n, 2))
     foot_xy, com = np.empty((n, 2, 2)), np.empty((n, 3))
@@ -496,7 +429,7 @@ def synthesize(spec: ClipSpec, robot: Robot | None = None, cfg: IKConfig | None 
         joint_pos=qpos[:, robot.qpos_adr].copy(),
         joint_set=robot.variant,
         name=spec.name,
-        source="gmt-play tools/make_motions.py (keyframes + mink IK)",
+        source="gmt-play tools/make_motions.py (keyframes + IK)",
         description=spec.description,
         meta={
             "generator": "gmt_play.motion.synth",

@@ -283,7 +283,10 @@ def motion_problems(
             out.append(MotionFormatError(path, "body_names", f"expected {b} names (one per body_pos body), got {n}"))
     names = FILE_FIELDS.get(str(motion.meta.get("format", "")), {})
     if names:
-        out = [MotionFormatError(e.path, names.get(e.field, e.field), e.problem) for e in out]
+        out = [
+            MotionFormatError(e.path, e.field if e.field is None else names.get(e.field, e.field), e.problem)
+            for e in out
+        ]
     return out
 
 

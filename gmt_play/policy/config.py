@@ -7,12 +7,13 @@ config file (TOML or JSON) or from a built-in name (`gmt`, `mjlab`). See docs/po
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     import tomllib
-except ImportError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from gmt_play.policy.control import check_config

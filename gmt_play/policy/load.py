@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     import tomllib
-except ImportError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from gmt_play.obs.builtin import BUILTIN_SPECS
@@ -90,7 +91,9 @@ def load_policy(
         if "gmt_play_config" in policy.metadata
         else "config"
     )
-    if cfg.gating_output and hasattr(policy, "gating_name"):
+    from gmt_play.policy.onnx_policy import OnnxPolicy  # onnxruntime itself loads only with a session
+
+    if cfg.gating_output and isinstance(policy, OnnxPolicy):  # TorchScript finds its gating by position
         policy.gating_name = cfg.gating_output
     obs_spec = load_spec(spec or cfg.spec, None if spec else cfg.spec_inline)
     n = len(cfg.joint_names)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -73,7 +74,7 @@ class OnnxPolicy:
             binding.bind_output(n, "cpu", 0, b.dtype, list(b.shape), b.ctypes.data)
         # The session's own call under run_with_iobinding, minus its WebGPU graph-capture bookkeeping.
         sess = getattr(self.session, "_sess", None)
-        if hasattr(sess, "run_with_iobinding") and hasattr(binding, "_iobinding"):
+        if sess is not None and hasattr(sess, "run_with_iobinding") and hasattr(binding, "_iobinding"):
             call = functools.partial(sess.run_with_iobinding, binding._iobinding, None)
         else:  # pragma: no cover - other onnxruntime layouts
             call = functools.partial(self.session.run_with_iobinding, binding)
@@ -82,7 +83,7 @@ class OnnxPolicy:
 
     @property
     def providers(self) -> list[str]:
-        return self.session.get_providers()
+        return list(self.session.get_providers())
 
     def run_outputs(self, names: list[str], obs: np.ndarray, time_step: int | None = None) -> list[np.ndarray]:
         self._obs[0] = obs
@@ -90,7 +91,8 @@ class OnnxPolicy:
         if self.time_input:
             self._time[0, 0] = 0 if time_step is None else time_step
             feed[self.time_input] = self._time
-        return self.session.run(names, feed)
+        # Dense float tensors: the outputs bound above are the network's own (no sparse or map outputs).
+        return cast(list[np.ndarray], self.session.run(names, feed))
 
     def __call__(self, obs: np.ndarray, time_step: int | None = None) -> PolicyOutput:
         names = [self.action_name] + ([self.gating_name] if self.gating_name else [])

@@ -3,16 +3,32 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gmt_play.policy.base import PolicyOutput
 
 
+class TorchUnavailableError(ValueError):
+    """A TorchScript policy was given but torch cannot be imported (it is an optional extra)."""
+
+
+def import_torch(path: str | Path) -> Any:
+    """torch, imported on first use: the playground and the ONNX runtime run without it."""
+    try:
+        import torch
+    except ImportError as err:
+        raise TorchUnavailableError(
+            f"{path}: a TorchScript policy needs torch, which is not installed ({err}); "
+            "install it with: pip install 'gmt-play[torch]' (or give an ONNX policy)"
+        ) from err
+    return torch
+
+
 class TorchScriptPolicy:
     def __init__(self, path: str | Path, input_size: int | None = None):
-        import torch
-
+        torch = import_torch(path)
         self.path = str(path)
         torch.set_num_threads(1)
         try:

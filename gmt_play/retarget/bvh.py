@@ -29,7 +29,7 @@ LAFAN1, MotionBuilder, Blender):
   - a joint's translation from its parent is its OFFSET; position channels, where a joint has
     them (normally only the root), replace the matching OFFSET component;
   - global: R_j = R_parent · R_local, p_j = p_parent + R_parent · t_j.
-Positions stay in file units and the file's axes (y up for almost every BVH); `readers.read_bvh`
+Positions stay in file units and the file's axes (y up for almost every BVH); `formats.bvh.read_bvh`
 converts to metres and the robot frame.
 
 Every problem raises `MotionFormatError` naming the file, the line (and keyword) and what was

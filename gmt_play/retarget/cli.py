@@ -48,9 +48,9 @@ def _retarget(args: argparse.Namespace) -> int:
     from gmt_play.retarget.retarget import retarget
 
     try:
-        from gmt_play.retarget.readers import load_human
+        from gmt_play.retarget.formats import load_human
     except ImportError as err:  # the readers ship separately
-        raise ValueError(f"reading human motion files needs gmt_play.retarget.readers ({err})") from None
+        raise ValueError(f"reading human motion files needs gmt_play.retarget.formats ({err})") from None
     options = {k: v for k, v in (("sample", args.sample), ("repetition", args.repetition)) if v is not None}
     try:
         human = load_human(args.input, **options)

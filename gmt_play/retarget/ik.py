@@ -1,12 +1,11 @@
-"""Per-frame whole-body IK on the built-in G1 for retargeting: one dense QP per iteration, daqp.
+"""The retargeter's IK problem on the built-in G1, stated for the shared solver (`motion.ik.TaskQP`).
 
 Which robot point each canonical human role maps to (`ROLE_POINTS`), the canonical skeleton tree
-used for per-bone scaling (`ROLE_PARENT`), and two solvers built once per clip:
+used for per-bone scaling (`ROLE_PARENT`), the floor and self-collision rows (`ContactBounds`)
+and two solvers built once per clip:
 
 `FrameIK` follows the targets frame by frame, a fixed few iterations per frame from the previous
-frame's solution (warm start). Each iteration minimises, over the displacement dq,
-  sum_k w_k² |J_k dq + e_k|² + posture + damping
-with the tasks
+frame's solution (warm start). Its tasks:
   * every mapped point (one stacked 3K-row block);
   * the orientation of the pelvis, the torso and the feet (per-axis costs in the body frame, so
     the pelvis can be held in yaw and roll while its pitch is left to the points, and a planted
@@ -31,10 +30,8 @@ moves as little as it can (a configuration task toward it) while the sole points
 their targets (locked where planted, lifted where they would slide, the clip's own elsewhere)
 and the same floor and self-collision bounds hold.
 
-Both assemble H and c directly from mujoco's data (Jacobians of many points at once from
-`cdof`, `BodyJacobians`) and call daqp without a modelling layer, and by default linearise once
-per frame (`IKConfig.linearize_per_frame`): each numpy call costs microseconds, so the number of
-calls per iteration is what sets the speed.
+Both linearise once per frame by default (`IKConfig.linearize_per_frame`): each numpy call costs
+microseconds, so the number of calls per iteration is what sets the speed.
 """
 
 from __future__ import annotations
@@ -43,11 +40,11 @@ import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import daqp
 import mujoco
 import numpy as np
 
-from gmt_play.motion.synth import SOLE_DEPTH
+from gmt_play.motion.ik import BodyJacobians, TaskQP, posture_costs, target_quats
+from gmt_play.motion.kinematics import SOLE_DEPTH, collision_geoms, world_points
 from gmt_play.retarget.collision import CollisionPairs, default_collision_pairs, robot_pairs
 from gmt_play.robot.presets import get_preset
 from gmt_play.robot.robot import Robot
@@ -148,12 +145,6 @@ def point_ids(robot: Robot, roles: Sequence[str]) -> tuple[np.ndarray, np.ndarra
     return bodies, offsets
 
 
-def world_points(data: mujoco.MjData, bodies: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """(K, 3) world positions of body-frame points after mj_kinematics."""
-    rot = data.xmat[bodies].reshape(-1, 3, 3)
-    return data.xpos[bodies] + np.einsum("kij,kj->ki", rot, offsets)
-
-
 def fk_points(robot: Robot, qpos: np.ndarray, roles: Sequence[str]) -> np.ndarray:
     """(T, K, 3) robot points of `roles` for every configuration in `qpos` (T, nq)."""
     bodies, offsets = point_ids(robot, roles)
@@ -227,69 +218,10 @@ class IKConfig:
         return self.point_costs.get(role.removeprefix("left_").removeprefix("right_"), 0.0)
 
 
-INF = 1e30  # daqp's "no bound"
-SOFT = 8  # daqp's sense flag for a row that may give way when the rows and bounds conflict
-
-
-def collision_geoms(model: mujoco.MjModel) -> np.ndarray:
-    """The robot's collision geoms (group 3, not the world's floor)."""
-    return np.flatnonzero((model.geom_group == 3) & (model.geom_bodyid > 0))
-
-
 def sole_geoms(robot: Robot, model: mujoco.MjModel | None = None) -> list[np.ndarray]:
     """Collision geoms of the left and right foot (ankle-roll link)."""
     model = model or robot.model
-    geoms = collision_geoms(model)
-    return [geoms[model.geom_bodyid[geoms] == robot.body_id(f"{s}_ankle_roll_link")] for s in ("left", "right")]
-
-
-class BodyJacobians:
-    """Jacobians of world points and body rotations, many bodies at once.
-
-    mujoco's `mj_jac` reads `cdof` (each DoF's motion axis, angular then linear about the tree's
-    centre of mass): a point p on body b moves by lin_j + rot_j x (p - com) per unit of DoF j,
-    for the DoFs on b's path to the root. Done here for all points in a handful of array
-    operations instead of one `mj_jac` call per point. Needs `mj_kinematics` and `mj_comPos`.
-    """
-
-    def __init__(self, model: mujoco.MjModel):
-        chain = np.zeros((model.nbody, model.nv))
-        for body in range(1, model.nbody):
-            b = body
-            while b > 0:
-                adr, num = model.body_dofadr[b], model.body_dofnum[b]
-                chain[body, adr : adr + num] = 1.0
-                b = model.body_parentid[b]
-        self.chain = chain  # (nbody, nv): 1 where the DoF moves the body; the world's row is 0
-        roots = set(model.body_rootid[1:].tolist())
-        if len(roots) != 1:
-            raise ValueError(f"BodyJacobians: one kinematic tree expected, the model has roots {sorted(roots)}")
-        self.root = roots.pop()
-        # skew(o) as a flat 3x3: entries (0,1), (0,2), (1,0), (1,2), (2,0), (2,1) = -z, y, z, -x, -y, x
-        self._skew_at = np.array([1, 2, 3, 5, 6, 7])
-        self._skew_from = np.array([2, 1, 2, 0, 1, 0])
-        self._skew_sign = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
-
-    def points(
-        self, data: mujoco.MjData, bodies: np.ndarray, points: np.ndarray, out: np.ndarray | None = None
-    ) -> np.ndarray:
-        """(N, 3, nv) translation Jacobians of world points (N, 3) fixed to `bodies` (N,), into
-        `out` when given."""
-        n = len(points)
-        o = points - data.subtree_com[self.root]
-        skew = np.zeros((n, 9))
-        skew[:, self._skew_at] = o[:, self._skew_from] * self._skew_sign
-        cdof = data.cdof
-        # lin + rot x o = lin - skew(o) rot for every DoF column: one (3N x 3) @ (3 x nv) product.
-        jac = (skew.reshape(3 * n, 3) @ cdof[:, :3].T).reshape(n, 3, -1)
-        out = np.subtract(cdof[:, 3:].T, jac, out=out if out is not None else jac)
-        out *= self.chain[bodies][:, None, :]
-        return out
-
-    def rotations(self, data: mujoco.MjData, bodies: np.ndarray) -> np.ndarray:
-        """(N, 3, nv) rotation Jacobians of `bodies` in their own frames (body-axis angular velocity)."""
-        world = self.chain[bodies][:, None, :] * data.cdof[:, :3].T
-        return data.xmat[bodies].reshape(-1, 3, 3).transpose(0, 2, 1) @ world
+    return [collision_geoms(model, [robot.body_id(f"{s}_ankle_roll_link")]) for s in ("left", "right")]
 
 
 def ik_model(robot: Robot, detection: float) -> mujoco.MjModel:
@@ -351,110 +283,6 @@ class ContactBounds:
         return rows, dist - margin
 
 
-class _QP:
-    """The parts both solvers share: model copy, Jacobians, joint bounds, contact rows, one step."""
-
-    def __init__(self, robot: Robot, cfg: IKConfig, floor_free: Sequence[int]):
-        self.robot, self.cfg = robot, cfg
-        self.model = ik_model(robot, cfg.collision_detection)
-        self.data = mujoco.MjData(self.model)
-        self.nv = self.model.nv
-        self.jac = BodyJacobians(self.model)
-        self.contacts = ContactBounds(self.model, cfg, floor_free)
-        self.qadr, self.dadr = robot.qpos_adr, robot.dof_adr
-        self.lo, self.hi = robot.joint_ranges.T.copy()
-        self._lower = np.full(self.nv, -INF)
-        self._upper = np.full(self.nv, INF)
-        self._rows: tuple[np.ndarray, np.ndarray] | None = None
-        self._moved = np.zeros(self.nv)  # Σ dq since the rows were computed
-        self.relaxed = 0  # iterations in which a floor / collision row had to give way
-        self.fallbacks = 0  # iterations daqp could not solve (taken without those rows)
-
-    def update(self) -> None:
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
-
-    def set_q(self, q: np.ndarray) -> None:
-        self.data.qpos[:] = q
-        self.update()
-
-    def _bounds(self, step: float) -> tuple[np.ndarray, np.ndarray]:
-        """Simple bounds on dq: the joints stay in range (a `joint_limit_gain` share of the way to
-        a limit per iteration) and move at most `step` rad; the floating base is free."""
-        q = self.data.qpos[self.qadr]
-        gain = self.cfg.joint_limit_gain
-        upper = np.minimum(gain * (self.hi - q), step)
-        lower = np.maximum(gain * (self.lo - q), -step)
-        self._upper[self.dadr] = np.maximum(upper, lower)  # never crossed, even from outside the range
-        self._lower[self.dadr] = lower
-        return self._lower, self._upper
-
-    def step(self, h: np.ndarray, c: np.ndarray, step: float, fresh_rows: bool = True) -> None:
-        """Solve min ½ dqᵀ h dq + cᵀ dq under the bounds and integrate dq.
-
-        `fresh_rows`: recompute the floor and self-collision rows here; otherwise keep the last
-        ones, their gaps moved by the linear prediction of the steps taken since (-G · Σ dq)."""
-        lower, upper = self._bounds(step)
-        if fresh_rows:
-            self._rows = self.contacts.rows(self.data, self.jac)
-            self._moved[:] = 0.0
-        rows = self._rows
-        if rows is None:
-            a, bu, bl, sense = np.empty((0, self.nv)), upper, lower, np.zeros(self.nv, dtype=np.int32)
-            b = None
-        else:
-            a, gap = rows
-            b = self.contacts.gain * (gap if fresh_rows else gap - a @ self._moved)
-            n = b.size
-            bu = np.concatenate([upper, b])
-            bl = np.concatenate([lower, np.full(n, -INF)])
-            sense = np.concatenate([np.zeros(self.nv, dtype=np.int32), np.full(n, SOFT, dtype=np.int32)])
-        dq, _, flag, _ = daqp.solve(h, c, a, bu, bl, sense)
-        if flag < 0:  # not expected with soft rows; the joint bounds alone are always feasible
-            self.fallbacks += 1
-            dq, _, flag, _ = daqp.solve(h, c, np.empty((0, self.nv)), upper, lower, np.zeros(self.nv, dtype=np.int32))
-            if flag < 0:
-                dq = np.zeros(self.nv)
-        elif b is not None and float(np.max(a @ dq - b)) > 1e-5:
-            self.relaxed += 1
-        self._moved += dq
-        mujoco.mj_integratePos(self.model, self.data.qpos, dq, 1.0)
-        self.update()
-
-
-def _posture_cost(robot: Robot, cfg: IKConfig) -> np.ndarray:
-    cost = np.zeros(robot.model.nv)
-    for name, dof in zip(robot.joint_names, robot.dof_adr):
-        if "hip" in name or "knee" in name or "ankle" in name:
-            cost[dof] = cfg.posture_leg_cost
-        elif "waist" in name:
-            cost[dof] = cfg.posture_waist_cost
-        elif "wrist" in name:
-            cost[dof] = cfg.posture_wrist_cost
-        else:
-            cost[dof] = cfg.posture_arm_cost
-    return cost
-
-
-def _target_quats(rots: np.ndarray) -> np.ndarray:
-    """(..., 4) conjugate quaternions of rotation matrices (..., 3, 3): q_target⁻¹ for the errors."""
-    flat = np.ascontiguousarray(rots).reshape(-1, 9)
-    out = np.empty((flat.shape[0], 4))
-    for i, m in enumerate(flat):  # once per clip, a µs a matrix
-        mujoco.mju_mat2Quat(out[i], m)
-    out[:, 1:] *= -1.0
-    return out.reshape(rots.shape[:-2] + (4,))
-
-
-def _orientation_errors(data: mujoco.MjData, bodies: np.ndarray, target_conj: np.ndarray, out: np.ndarray) -> None:
-    """Body-frame rotation vectors log(R_targetᵀ R_body) of `bodies` into out (3 N,)."""
-    tmp = np.empty(4)
-    xquat = data.xquat
-    for i, b in enumerate(bodies):
-        mujoco.mju_mulQuat(tmp, target_conj[i], xquat[b])
-        mujoco.mju_quat2Vel(out[3 * i : 3 * i + 3], tmp, 1.0)
-
-
 @dataclass
 class ClipTargets:
     """Every task's target for every frame of a clip (computed vectorised before the IK loop)."""
@@ -471,34 +299,33 @@ class ClipTargets:
         return int(self.points.shape[0])
 
 
-class FrameIK(_QP):
+class FrameIK(TaskQP):
     """Reusable per-frame IK: build once, then `set_frame(...)` and `solve(...)` each frame, each
     solve starting from the previous frame's solution."""
 
     def __init__(self, robot: Robot, roles: Sequence[str], cfg: IKConfig | None = None):
         cfg = cfg or IKConfig()
+        model = ik_model(robot, cfg.collision_detection)
+        self.roles = tuple(roles)
+        bodies, offsets = point_ids(robot, self.roles)
+        rotations = [
+            robot.body_id(b) for b in ("pelvis", "torso_link", "left_ankle_roll_link", "right_ankle_roll_link")
+        ]
+        posture = posture_costs(
+            robot, cfg.posture_leg_cost, cfg.posture_waist_cost, cfg.posture_arm_cost, cfg.posture_wrist_cost
+        )
         # The soles are left off the floor bound: their targets put them on the floor already,
         # and a bound active on a planted sole every iteration makes the ankles chatter.
-        super().__init__(robot, cfg, np.concatenate(sole_geoms(robot)))
-        self.roles = tuple(roles)
-        self.point_bodies, self.point_offsets = point_ids(robot, self.roles)
-        self.rot_bodies = np.array(
-            [robot.body_id(b) for b in ("pelvis", "torso_link", "left_ankle_roll_link", "right_ankle_roll_link")]
-        )
-        k3 = 3 * len(self.roles)
-        self._k3 = k3
-        self._a = np.zeros((k3 + 12, self.nv))  # stacked task Jacobians: points, then 4 orientations
-        self._a_points = self._a[:k3].reshape(-1, 3, self.nv)  # a view: the points' block
-        self._r = np.zeros(k3 + 12)  # ... and errors
-        self._w2 = np.zeros(k3 + 12)  # ... and squared costs
-        self._w2[k3 : k3 + 3] = np.square(cfg.pelvis_orientation_cost)
-        self._w2[k3 + 3 : k3 + 6] = np.square(cfg.torso_orientation_cost)
-        self._target = np.zeros((len(self.roles), 3))
-        self._target_conj = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
-        posture = _posture_cost(robot, cfg) ** 2
-        self._posture_w2 = posture[self.dadr]
-        self._diag = posture + cfg.damping
+        contacts = ContactBounds(model, cfg, np.concatenate(sole_geoms(robot)))
+        super().__init__(
+            robot, bodies, offsets, rotations, posture, cfg.damping,
+            joint_limit_gain=cfg.joint_limit_gain, model=model, soft_rows=contacts,
+        )  # fmt: skip
+        self.cfg = cfg
+        self.rotation_w2[0] = np.square(cfg.pelvis_orientation_cost)
+        self.rotation_w2[1] = np.square(cfg.torso_orientation_cost)
         self.q_default = default_qpos(robot)
+        self.reference[:] = self.q_default
         self._quats: np.ndarray | None = None  # (T, 4, 4) target conjugates of the current clip
 
     def reset(self, root_pos: np.ndarray, root_quat_wxyz: np.ndarray) -> None:
@@ -511,11 +338,11 @@ class FrameIK(_QP):
     def set_frame(self, targets: ClipTargets, t: int) -> None:
         if self._quats is None or self._quats.shape[0] != targets.num_frames:
             rots = np.concatenate([targets.pelvis[:, None], targets.torso[:, None], targets.feet], axis=1)
-            self._quats = _target_quats(rots)
-        self._target[:] = targets.points[t]
-        self._w2[: self._k3] = np.repeat(np.square(targets.point_costs[t]), 3)
-        self._w2[self._k3 + 6 :] = np.square(targets.foot_costs[t]).ravel()
-        self._target_conj[:] = self._quats[t]
+            self._quats = target_quats(rots)
+        self.point_target[:] = targets.points[t]
+        self.point_w2[:] = np.square(targets.point_costs[t])[:, None]
+        self.rotation_w2[2:] = np.square(targets.foot_costs[t])
+        self.rotation_conj[:] = self._quats[t]
 
     def solve(self, iterations: int, dt: float, fresh_jacobians: bool | None = None) -> np.ndarray:
         """Run `iterations` QP steps; joints move at most `max_joint_speed` · dt per step
@@ -532,23 +359,11 @@ class FrameIK(_QP):
         move in small steps, which the linearised collision rows need (a large first step could
         carry a hand into a thigh).
         """
-        d, k3, a, r = self.data, self._k3, self._a, self._r
         step = self.cfg.max_joint_speed * dt
         fresh = not self.cfg.linearize_per_frame if fresh_jacobians is None else fresh_jacobians
         for it in range(iterations):
-            pts = world_points(d, self.point_bodies, self.point_offsets)
-            r[:k3] = (pts - self._target).ravel()
-            _orientation_errors(d, self.rot_bodies, self._target_conj, r[k3:])
-            if it == 0 or fresh:
-                self.jac.points(d, self.point_bodies, pts, out=self._a_points)
-                a[k3:] = self.jac.rotations(d, self.rot_bodies).reshape(12, self.nv)
-                wa = a * self._w2[:, None]
-                h = a.T @ wa
-                h.flat[:: self.nv + 1] += self._diag
-            c = r @ wa
-            c[self.dadr] += self._posture_w2 * (d.qpos[self.qadr] - self.q_default[self.qadr])
-            self.step(h, c, step, fresh_rows=it == 0 or fresh)
-        return d.qpos.copy()
+            self.iterate(step, relinearize=it == 0 or fresh)
+        return self.data.qpos.copy()
 
     def solve_clip(
         self, targets: ClipTargets, fps: float, progress: Callable[[int, int], None] | None = None
@@ -584,7 +399,7 @@ class RefineTargets:
         return int(self.qpos.shape[0])
 
 
-class RefineIK(_QP):
+class RefineIK(TaskQP):
     """The pass after smoothing: per frame, from the smoothed pose, a few iterations that hold the
     sole points and feet to their targets (locked where planted, the smoothed pose's own
     elsewhere) under the floor and self-collision bounds, moving the rest of the body as little
@@ -593,47 +408,35 @@ class RefineIK(_QP):
 
     def __init__(self, robot: Robot, cfg: IKConfig | None = None):
         cfg = cfg or IKConfig()
-        super().__init__(robot, cfg, ())
+        model = ik_model(robot, cfg.collision_detection)
         foot = [robot.body_id(f"{s}_ankle_roll_link") for s in ("left", "right")]
-        self.sole_bodies = np.repeat(foot, 2)
-        self.sole_offsets = np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2, dtype=np.float64)
-        self.foot_bodies = np.array(foot)
-        cost = np.zeros(self.nv)
+        cost = np.zeros(model.nv)
         cost[:3] = cfg.refine_root_position_cost
         cost[3:6] = cfg.refine_root_rotation_cost
         for name, dof in zip(robot.joint_names, robot.dof_adr):
             legs = "hip" in name or "knee" in name or "ankle" in name
             cost[dof] = cfg.refine_leg_cost if legs else cfg.refine_upper_body_cost
-        self._stay_w2 = cost**2
-        self._diag = self._stay_w2 + cfg.damping
-        self._a = np.zeros((18, self.nv))  # 4 sole points, 2 feet
-        self._a_points = self._a[:12].reshape(4, 3, self.nv)
-        self._r = np.zeros(18)
-        self._w2 = np.concatenate([np.full(12, cfg.refine_sole_cost**2), np.full(6, cfg.refine_foot_cost**2)])
-        self._dq = np.zeros(self.nv)
+        super().__init__(
+            robot, np.repeat(foot, 2), np.array([ANKLE_SOLE_OFFSET, TOE_OFFSET] * 2), foot, cost, cfg.damping,
+            joint_limit_gain=cfg.joint_limit_gain, model=model, soft_rows=ContactBounds(model, cfg),
+        )  # fmt: skip
+        self.cfg = cfg
+        self.point_w2[:] = cfg.refine_sole_cost**2
+        self.rotation_w2[:] = cfg.refine_foot_cost**2
 
     def refine_clip(self, targets: RefineTargets, progress: Callable[[int, int], None] | None = None) -> np.ndarray:
         """(T, nq) refined poses; `progress(done, total)` is called every 25 frames and at the end."""
-        cfg, d, a, r = self.cfg, self.data, self._a, self._r
-        quats = _target_quats(targets.feet)
+        cfg = self.cfg
+        quats = target_quats(targets.feet)
         out = targets.qpos.copy()
         for t in range(targets.num_frames):
             self.set_q(targets.qpos[t])
-            for it in range(cfg.refine_iterations):
-                pts = world_points(d, self.sole_bodies, self.sole_offsets)
-                r[:12] = (pts - targets.soles[t]).ravel()
-                _orientation_errors(d, self.foot_bodies, quats[t], r[12:])
-                if it == 0 or not cfg.linearize_per_frame:  # as in `FrameIK.solve`
-                    self.jac.points(d, self.sole_bodies, pts, out=self._a_points)
-                    a[12:] = self.jac.rotations(d, self.foot_bodies).reshape(6, self.nv)
-                    wa = a * self._w2[:, None]
-                    h = a.T @ wa
-                    h.flat[:: self.nv + 1] += self._diag
-                c = r @ wa
-                mujoco.mj_differentiatePos(self.model, self._dq, 1.0, targets.qpos[t], d.qpos)
-                c += self._stay_w2 * self._dq
-                self.step(h, c, cfg.refine_max_step, fresh_rows=it == 0 or not cfg.linearize_per_frame)
-            out[t] = d.qpos
+            self.reference[:] = targets.qpos[t]
+            self.point_target[:] = targets.soles[t]
+            self.rotation_conj[:] = quats[t]
+            for it in range(cfg.refine_iterations):  # linearised as in `FrameIK.solve`
+                self.iterate(cfg.refine_max_step, relinearize=it == 0 or not cfg.linearize_per_frame)
+            out[t] = self.data.qpos
             if progress is not None and (t % 25 == 24 or t == targets.num_frames - 1):
                 progress(t + 1, targets.num_frames)
         return out

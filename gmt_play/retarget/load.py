@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from gmt_play.motion.motion import Motion
-from gmt_play.retarget.readers import load_human
+from gmt_play.retarget.formats import load_human
 from gmt_play.retarget.retarget import RetargetConfig, retarget
 
 

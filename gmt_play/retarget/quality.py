@@ -31,8 +31,9 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
+from gmt_play.motion.kinematics import collision_geoms
 from gmt_play.motion.motion import Motion
-from gmt_play.retarget.ik import ANKLE_SOLE_OFFSET, TOE_OFFSET, collision_geoms, point_ids
+from gmt_play.retarget.ik import ANKLE_SOLE_OFFSET, TOE_OFFSET, point_ids
 from gmt_play.robot.mjcf import ModelOptions
 from gmt_play.robot.robot import Robot, load_robot
 
@@ -115,7 +116,7 @@ def clip_kinematics(robot: Robot, qpos: np.ndarray) -> ClipKinematics:
         pos[t], rot[t], quat[t] = data.xpos, data.xmat, data.xquat
         gz[t], gaxis[t] = data.geom_xpos[:, 2], data.geom_xmat[:, 8]
     # Lowest point: a capsule's lower end (its axis is the geom's z), any other geom's bounding
-    # sphere, as `synth.geom_bottoms` computes it frame by frame.
+    # sphere, as `kinematics.geom_bottoms` computes it frame by frame.
     capsule = model.geom_type[geoms] == int(mujoco.mjtGeom.mjGEOM_CAPSULE)
     half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
     bottom = gz[:, geoms] - np.abs(gaxis[:, geoms]) * half - model.geom_size[geoms, 0]

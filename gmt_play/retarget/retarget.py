@@ -47,7 +47,7 @@ import numpy as np
 
 from gmt_play import quat
 from gmt_play.motion.motion import Motion, joint_set_for
-from gmt_play.motion.synth import gaussian_smooth, minimum_jerk
+from gmt_play.motion.smoothing import gaussian_smooth, minimum_jerk
 from gmt_play.retarget.collision import SourceBodyConfig, source_self_collision
 from gmt_play.retarget.human import CANONICAL, HumanMotion
 from gmt_play.retarget.ik import (

@@ -8,7 +8,9 @@ reflected rotor inertia: kp = armature·ω², kd = 2ζ·armature·ω, ω = 2π·
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import TypeVar
 
 import numpy as np
 
@@ -57,7 +59,12 @@ class ControlPreset:
         return asdict(self)
 
 
-def _per_side(leg, waist, arm_l, arm_r, wrist=()) -> tuple[float, ...]:
+_T = TypeVar("_T")
+
+
+def _per_side(
+    leg: Sequence[_T], waist: Sequence[_T], arm_l: Sequence[_T], arm_r: Sequence[_T], wrist: Sequence[_T] = ()
+) -> tuple[_T, ...]:
     return tuple(leg) + tuple(leg) + tuple(waist) + tuple(arm_l) + tuple(wrist) + tuple(arm_r) + tuple(wrist)
 
 

@@ -19,11 +19,13 @@ from typing import Annotated, Literal
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket, WebSocketDisconnect
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field, model_validator
 
 from gmt_play import __version__
+from gmt_play.server.ab import MAX_OFFSET_M
+from gmt_play.server.atlas import atlas_file
 from gmt_play.server.catalog import Catalog, UploadError, hide_paths
 from gmt_play.server.config import ServeConfig
 from gmt_play.server.guards import BodyLimit, HostCheck
@@ -59,10 +61,13 @@ class Control(BaseModel):
     """One control action. Fields used per action: seek(time), speed(value), loop(value),
     push(direction deg, strength m/s), random_push(strength, interval s), motion(motion_id, blend s),
     queue(motion_ids), override(joints {name: rad}, weight 0-1), heading(degrees), camera(follow),
-    ghost(visible), policy(policy_id or null), auto_reset(value); play, pause, step, reset, start_here take none."""
+    ghost(visible), policy(policy_id or null), auto_reset(value), open(motion_id, time: clip seconds),
+    ab(policy_id: B, or null to end A/B), ab_view(offset m, show both|a|b); play, pause, step, reset,
+    start_here take none."""
 
     action: Literal["play", "pause", "step", "reset", "seek", "start_here", "speed", "loop", "push", "random_push",
-                    "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset", "upload_status"]  # fmt: skip
+                    "motion", "queue", "override", "heading", "camera", "ghost", "policy", "auto_reset", "upload_status",
+                    "open", "ab", "ab_view"]  # fmt: skip
     # Every number finite and in range: a NaN would reach the simulation and every later state.
     time: Annotated[float, Field(ge=0, le=1e9, allow_inf_nan=False)] | None = None  # seconds of motion time
     value: bool | Finite | None = None  # speed 0.1-2, loop / auto_reset on or off (checked below)
@@ -79,13 +84,19 @@ class Control(BaseModel):
     visible: bool | None = None
     policy_id: Name | None = None
     text: Annotated[str, Field(max_length=2000)] | None = None
+    offset: Annotated[float, Field(ge=0, le=MAX_OFFSET_M, allow_inf_nan=False)] | None = None  # B beside A (m)
+    show: Literal["both", "a", "b"] | None = None
 
     @model_validator(mode="after")
     def _fits_the_action(self) -> Control:
-        needed = {"seek": "time", "speed": "value", "loop": "value", "auto_reset": "value", "motion": "motion_id",
-                  "queue": "motion_ids", "heading": "degrees"}.get(self.action)  # fmt: skip
-        if needed is not None and getattr(self, needed) is None:
-            raise ValueError(f"{self.action} needs {needed!r}")
+        needed = {"seek": ("time",), "speed": ("value",), "loop": ("value",), "auto_reset": ("value",),
+                  "motion": ("motion_id",), "queue": ("motion_ids",), "heading": ("degrees",),
+                  "open": ("motion_id", "time")}.get(self.action, ())  # fmt: skip
+        for name in needed:
+            if getattr(self, name) is None:
+                raise ValueError(f"{self.action} needs {name!r}")
+        if self.action == "ab_view" and self.offset is None and self.show is None:
+            raise ValueError("ab_view needs 'offset' or 'show'")
         if self.action == "speed" and (isinstance(self.value, bool) or not 0.1 <= self.value <= 2.0):
             raise ValueError(f"speed: value must be a number from 0.1 to 2, got {self.value!r}")
         if self.action in ("loop", "auto_reset") and not isinstance(self.value, bool):
@@ -178,9 +189,18 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
                 "max_sessions": manager.max_sessions, "policies": len(catalog.list_policies(None)),
                 "motions": len(catalog.list_motions(None)), "skipped": [s.public() for s in catalog.skipped]}  # fmt: skip
 
+    def listed(p) -> dict:
+        """A policy as the page lists it, with the address of its expert atlas when it has one."""
+        return {**p.public(), "atlas": atlas_url(p)}
+
+    def atlas_url(p) -> str | None:
+        from urllib.parse import quote
+
+        return f"/atlas/{quote(p.name)}/" if catalog.atlas_dir(p) is not None else None
+
     @app.get("/api/policies")
     def policies(session: str | None = None):
-        return {"policies": [p.public() for p in catalog.list_policies(session)],
+        return {"policies": [listed(p) for p in catalog.list_policies(session)],
                 "default": None if catalog.default_policy() is None else catalog.default_policy().id,
                 "message": None if catalog.default_policy() else
                 "No trained policy is installed yet: motions play kinematically. Upload a policy to simulate."}  # fmt: skip
@@ -237,6 +257,30 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     def delete_motion(motion_id: str, session: str):
         catalog.delete_motion(motion_id, session)
         return {"deleted": motion_id}
+
+    # -- expert atlas ---------------------------------------------------------------------------------
+
+    @app.get("/atlas/{name}", include_in_schema=False)
+    def atlas_root(name: str):
+        from urllib.parse import quote
+
+        atlas_dir(name)  # 404 unless the policy has one
+        return RedirectResponse(f"/atlas/{quote(name)}/", status_code=307)
+
+    @app.get("/atlas/{name}/{path:path}", include_in_schema=False)
+    def atlas(name: str, path: str):
+        """A policy's expert atlas: static files of `<policies>/<name>.atlas/`, nothing outside it."""
+        found = atlas_file(atlas_dir(name), path)
+        if found is None:
+            raise HTTPException(404, f"{path or 'index.html'!r} is not in the expert atlas of {name!r}")
+        return FileResponse(found, headers={"x-content-type-options": "nosniff"})
+
+    def atlas_dir(name: str):
+        entry = next((p for p in catalog.list_policies(None) if p.name == name), None)
+        folder = None if entry is None else catalog.atlas_dir(entry)
+        if folder is None:
+            raise HTTPException(404, f"policy {name!r} has no expert atlas")
+        return folder
 
     # -- sessions ------------------------------------------------------------------------------------
 
@@ -304,11 +348,12 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
         return out
 
     @app.get("/api/sessions/{sid}/run.csv")
-    async def run_csv(sid: str, job: str | None = None):
-        """Every step of the current run: motion, clip time, errors, torque ratios, gating, falls."""
-        text = await _export(sid, job, "run.csv", lambda s: s.run_csv())
-        return Response(text, media_type="text/csv",
-                        headers={"content-disposition": f'attachment; filename="gmt-play-run-{sid[:6]}.csv"'})  # fmt: skip
+    async def run_csv(sid: str, job: str | None = None, side: Literal["a", "b"] = "a"):
+        """Every step of the current run: motion, clip time, errors, torque ratios, gating, falls;
+        `side=b`: B's run in A/B mode."""
+        text = await _export(sid, job, "run.csv", lambda s: s.run_csv(side))
+        name = f"gmt-play-run-{sid[:6]}{'-b' if side == 'b' else ''}.csv"
+        return Response(text, media_type="text/csv", headers={"content-disposition": f'attachment; filename="{name}"'})
 
     @app.get("/api/sessions/{sid}/run.json")
     async def run_json(sid: str, job: str | None = None):

@@ -39,6 +39,7 @@ CONFIG_EXTS = {".toml", ".json"}
 EXTRA_EXTS = {".toml", ".json", ".xml", ".stl", ".obj", ".msh", ".png"}
 MAX_EXTRA_FILES = 64
 SESSION_ID = re.compile(r"[0-9a-f]{32}")
+ATLAS_SUFFIX = ".atlas"  # <policies>/<policy name>.atlas/: the policy's expert atlas (static pages), no policy
 STORED_CONFIG = "_config.json"  # a name no upload can take: stored names never start with "_"
 # MJCF attributes that name files, and the compiler's folder attributes that would move them.
 MJCF_FILE_ATTRS = ("file", "filename")
@@ -112,7 +113,7 @@ def policy_files(folder: Path) -> list[tuple[Path, str | None, str | None]]:
     for p in sorted(folder.iterdir()):
         if p.is_file() and p.suffix in POLICY_EXTS:
             out.append((p, None, None))
-        elif p.is_dir() and not p.name.startswith("."):
+        elif p.is_dir() and not p.name.startswith(".") and not p.name.endswith(ATLAS_SUFFIX):
             files = [f for f in sorted(p.iterdir()) if f.is_file()]
             policies = [f for f in files if f.suffix in POLICY_EXTS]
             if len(policies) != 1:
@@ -444,6 +445,19 @@ class Catalog:
                 raise KeyError(f"no policy {policy_id!r}")
             return e
 
+    def atlas_dir(self, entry: PolicyEntry) -> Path | None:
+        """`<policies>/<name>.atlas/` of a policy listed from the policies folder, when it is a folder
+        inside that folder (a symlink out of it does not count); None otherwise, uploads included."""
+        if entry.owner is not None or entry.source != "shipped":
+            return None
+        folder = self.policies_dir / f"{entry.name}{ATLAS_SUFFIX}"
+        try:
+            real = folder.resolve(strict=True)
+            inside = real.is_relative_to(self.policies_dir.resolve(strict=True))
+        except (OSError, RuntimeError):
+            return None
+        return folder if inside and real.is_dir() else None
+
     def default_policy(self) -> PolicyEntry | None:
         shipped = [p for p in self.policies.values() if p.source == "shipped"]
         return shipped[0] if shipped else None
@@ -573,7 +587,7 @@ class Catalog:
 
     @staticmethod
     def _retarget_upload(path: Path, fps: float | None, report: Callable[[str, float], None], limits=None) -> Motion:
-        from gmt_play.retarget.readers import detect_human_format, load_human
+        from gmt_play.retarget.formats import detect_human_format, load_human
         from gmt_play.retarget.retarget import retarget
 
         # Only the frame rate can come from the page; it applies where the file does not store one.

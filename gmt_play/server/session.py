@@ -5,6 +5,10 @@ Faults: an exception in a step (a policy whose forward pass raises, a simulation
 the run with status "failed" and the reason ("policy error: ..."), which the state and the stream
 carry; the session lives on. Play, step, reset and start-here then try one step at once and raise
 `SessionFailed` with the reason while the fault stays; choosing another policy clears it.
+
+A/B mode (see ab.py): a second policy, B, runs beside the session's own, A, in lockstep; its policy
+is loaded in the caller's thread, so A keeps running meanwhile, and one that cannot load or cannot
+run in lockstep with A leaves A as it was. An exception in B's step stops B alone.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import numpy as np
 from gmt_play import quat
 from gmt_play.motion.library import MotionState
 from gmt_play.robot.robot import load_robot
+from gmt_play.server.ab import Contender, Side, metrics_message, offset_value
 from gmt_play.server.catalog import hide_paths, unrunnable_reason
 from gmt_play.server.live_reference import LiveReference
 from gmt_play.server.run_log import RunInfo, RunLog, StepMetrics, planned_steps, step_metrics
@@ -82,7 +87,7 @@ def _short(err: BaseException) -> str:
 
 def command_timeout(action: str) -> float:
     """How long a command may keep the session thread busy before its caller gives up."""
-    return LOAD_TIMEOUT_S if action == "policy" else COMMAND_TIMEOUT_S
+    return LOAD_TIMEOUT_S if action in ("policy", "ab") else COMMAND_TIMEOUT_S
 
 
 def route_mujoco_warnings() -> None:
@@ -162,6 +167,9 @@ class PlaygroundSession:
         self.on_message = on_message  # called with (seq, json text) for every published message
         self.on_upload = on_upload  # (name, bytes) -> None: hands a 3D-view upload to the API process
         self.upload_limit = upload_limit
+        self.ab: Contender | None = None  # B, in A/B mode
+        self.side_a = Side()  # A's own status in A/B mode (the session's is that of both)
+        self.ab_message: str | None = None  # why A/B mode was turned off by a policy switch
         route_mujoco_warnings()
         self._setup(motion_id, policy_id)
         self._start_run(0.0)  # the thread starts it again at its first reset; summary() works meanwhile
@@ -191,6 +199,7 @@ class PlaygroundSession:
             old, self.scene = self.scene, SessionScene(robot, f"gmt-play · {self.id[:6]}", self.view_port)
             self.scene.upload_button.on_upload(self._on_view_upload)
             if old is not None:
+                self.scene.set_ab_view(old.ab_offset, old.ab_show)
                 old.close()
         self.robot = robot  # same joint layout as the scene's robot: the scene draws this robot's qpos
         self.motion_ids = [motion_id]
@@ -203,6 +212,8 @@ class PlaygroundSession:
         self.reason = None
         self.status = "running"
         self.fault = None
+        if self.ab is not None:
+            self._reattach_b()
 
     def _on_view_upload(self, _event) -> None:
         f = self.scene.upload_button.value
@@ -251,6 +262,9 @@ class PlaygroundSession:
         self.last_seen = time.time()
         if self.ended:
             raise SessionFailed(f"the session has ended: {self.ended}")
+        if action == "ab":  # loaded here: the session thread (A) runs on meanwhile
+            pid = args.get("policy_id")
+            args = {} if pid is None else {"contender": self._load_contender(pid)}
         cmd = Command(action, args)
         self.commands.put(cmd)
         if not cmd.done.wait(timeout):
@@ -265,7 +279,7 @@ class PlaygroundSession:
         faulted = self.fault is not None
         if a == "play":
             if self.status != "running":  # after a fall, a fault or the end: start over on the clip
-                self.reference.restart()
+                self._restart_references()
                 self._reset(0.0)
             self._retry(faulted)
             self.playing = True
@@ -277,7 +291,7 @@ class PlaygroundSession:
                 raise SessionFailed(self.fault)
             self._advance_guarded()
         elif a == "reset":
-            self.reference.restart()
+            self._restart_references()
             self._reset(0.0)
             self._retry(faulted)
             self.playing = True
@@ -285,6 +299,8 @@ class PlaygroundSession:
             self.playing = False
             self.motion_time = self.reference.time_at_clip_time(float(args["time"]), self.motion_time)
             self._draw()
+        elif a == "open":
+            self._open(args["motion_id"], float(args["time"]))
         elif a == "start_here":
             self._reset(self.motion_time)
             self._retry(faulted)
@@ -292,7 +308,8 @@ class PlaygroundSession:
         elif a == "speed":
             self.speed = float(np.clip(args["value"], 0.1, 2.0))
         elif a == "loop":
-            self.reference.loop = bool(args["value"])
+            for ref in self._references():
+                ref.loop = bool(args["value"])
         elif a == "push":
             self._push(float(args.get("direction", 0.0)), float(args.get("strength", 0.5)))
         elif a == "random_push":
@@ -307,14 +324,17 @@ class PlaygroundSession:
             self.queue_ids = list(args["motion_ids"])
         elif a == "override":
             names = self.robot.joint_names
-            joints = {}
-            for name, v in args.get("joints", {}).items():
+            given = args.get("joints", {})
+            for name in given:
                 if name not in names:
                     raise ValueError(f"override: unknown joint {name!r}")
-                joints[names.index(name)] = float(v)
-            self.reference.set_override(joints, float(args.get("weight", 1.0)))
+            for ref in self._references():  # B's robot may name fewer joints (another variant)
+                own = ref.robot.joint_names
+                ref.set_override({own.index(n): float(v) for n, v in given.items() if n in own},
+                                 float(args.get("weight", 1.0)))  # fmt: skip
         elif a == "heading":
-            self.reference.set_heading(float(args["degrees"]))
+            for ref in self._references():
+                ref.set_heading(float(args["degrees"]))
         elif a == "upload_status":
             self.scene.upload_status.content = str(args.get("text", ""))
         elif a == "auto_reset":
@@ -325,8 +345,18 @@ class PlaygroundSession:
             self.scene.set_ghost_visible(bool(args.get("visible", True)))
         elif a == "policy":
             pid = args.get("policy_id")
+            self.ab_message = None
             self._setup(self.motion_entry.id, pid)
             self._reset(0.0)
+        elif a == "ab":
+            if args.get("contender") is None:
+                self._ab_off()
+            else:
+                self._ab_on(args["contender"])
+        elif a == "ab_view":
+            self.scene.set_ab_view(offset_value(args["offset"]) if args.get("offset") is not None else None,
+                                   args.get("show"))  # fmt: skip
+            self._draw()
         else:
             raise ValueError(f"unknown action {a!r}")
 
@@ -352,6 +382,8 @@ class PlaygroundSession:
         reason = hide_paths(f"{what}: {detail}")
         new = reason != self.fault  # a fault that repeats (a broken view) is logged and published once
         self.fault, self.status, self.reason, self.playing = reason, "failed", reason, False
+        if self.ab is not None:
+            self.side_a = Side("failed", reason, fault=True)
         if new:
             log.error("session %s: %s", self.id[:6], reason, exc_info=err)
             try:
@@ -360,21 +392,127 @@ class PlaygroundSession:
                 log.exception("session %s: could not publish the fault", self.id[:6])
         return SessionFailed(reason)
 
+    # -- A/B -----------------------------------------------------------------------------------------
+
+    def _load_contender(self, policy_id: str) -> Contender:
+        """B's policy and robot, loaded in the calling thread; raises ValueError saying why it cannot be B."""
+        from gmt_play.policy.load import load_policy
+
+        try:
+            entry = self.catalog.get_policy(policy_id, self.id)
+        except KeyError as err:
+            raise ValueError(f"A/B: {err.args[0] if err.args else 'no such policy'}") from None
+        try:
+            loaded = load_policy(entry.path, config=entry.config)
+            if loaded.kind == "mjlab":
+                raise ValueError(unrunnable_reason(loaded.kind))
+            robot = build_robot(loaded)
+        except Exception as err:
+            raise ValueError(hide_paths(f"A/B: policy {entry.name!r} could not be loaded: {_short(err)}")) from None
+        loaded.policy = _GuardedPolicy(loaded.policy)
+        return Contender(entry, loaded, robot)
+
+    def _lockstep_problem(self, c: Contender) -> str | None:
+        """Why B cannot run in lockstep with A, or None."""
+        if self.sim is None:
+            return "A plays kinematically: choose a policy for A first"
+        if not math.isclose(c.control_dt, self.sim.control_dt, rel_tol=1e-9):
+            return (f"both policies step in lockstep, and {c.entry.name!r} runs at {1 / c.control_dt:g} Hz, "
+                    f"A at {1 / self.sim.control_dt:g} Hz")  # fmt: skip
+        return None
+
+    def _ab_labels(self) -> tuple[str, str]:
+        a = self.policy_entry.name if self.policy_entry is not None else "kinematic"
+        return f"A · {a}", f"B · {self.ab.entry.name}"
+
+    def _ab_on(self, c: Contender) -> None:
+        """Start comparing A with `c` as B: a new run of both from the start of the current clip."""
+        why = self._lockstep_problem(c)
+        if why is not None:
+            raise ValueError(f"A/B: {why}")
+        c.attach(self.reference)  # everything that can fail comes first: A stays as it was
+        self.ab, self.ab_message = c, None
+        self.scene.set_ab(c.robot, *self._ab_labels())
+        self.reference.restart()
+        self._reset(0.0)
+
+    def _ab_off(self, why: str | None = None) -> None:
+        """Back to A alone, where it is (a fallen A stays down, paused)."""
+        if self.ab is None:
+            return
+        self.ab, self.ab_message = None, why
+        self.scene.set_ab(None)
+        if self.fault is None:
+            self.status, self.reason = self.side_a.status, self.side_a.reason
+            if self.status != "running":
+                self.playing = False
+        self.side_a = Side()
+        self._draw()
+
+    def _reattach_b(self) -> None:
+        """After A's policy switch: B on A's new reference, or A/B off when B cannot follow."""
+        why = self._lockstep_problem(self.ab)
+        if why is None:
+            try:
+                self.ab.attach(self.reference)
+                self.scene.set_ab(self.ab.robot, *self._ab_labels())
+                return
+            except Exception as err:
+                why = hide_paths(_short(err))
+        self.side_a = Side()  # A is a new policy: the old one's fall is not its own
+        self._ab_off(f"A/B turned off: {why}")
+
+    def _references(self) -> list[LiveReference]:
+        return [self.reference] if self.ab is None else [self.reference, self.ab.reference]
+
+    def _restart_references(self, clip: int | None = None) -> None:
+        for ref in self._references():
+            ref.restart(clip)
+
+    def _step_b(self, step_no: int) -> StepMetrics | None:
+        """B's step; an exception stops B alone (failed, with the reason) and A goes on."""
+        ab = self.ab
+        try:
+            rec = ab.sim.step()
+            fall = ab.sim.check(rec)
+            m = step_metrics(rec, ab.sim.qadr, ab.sim.tau_max, ab.sim.jrange)
+        except Exception as err:
+            what = "policy error" if isinstance(err, PolicyError) else "session error"
+            reason = hide_paths(f"{what}: {err if isinstance(err, PolicyError) else _short(err)}")
+            log.error("session %s: B: %s", self.id[:6], reason, exc_info=err)
+            ab.side = Side("failed", reason, fault=True)
+            return None
+        ab.record(step_no, rec, m, fall)
+        return m
+
+    def _settle(self) -> None:
+        """The session's status in A/B mode: running while either side runs, then why both stopped."""
+        sides = (("A", self.side_a), ("B", self.ab.side))
+        if any(s.running for _, s in sides):
+            return
+        failed = [f"{name}: {s.reason}" for name, s in sides if s.status == "failed"]
+        self.status = "failed" if failed else "finished"
+        self.reason = "; ".join(failed) if failed else "end of motion"
+        self.playing = False
+
     # -- simulation ----------------------------------------------------------------------------------
 
     def _reset(self, start_time: float, new_run: bool = True) -> None:
         self._rtf_reset = True
         self.motion_time = float(start_time)
         self.status, self.reason, self.fault = "running", None, None
+        self.side_a = Side()
         if self.sim is not None:
             self.sim.reset(start_time=self.motion_time)
+        if self.ab is not None:
+            self.ab.reset(self.motion_time)
         if new_run:
             self._start_run(self.motion_time)
         self._next_push = self.motion_time + self.random_push_interval
         self._draw()
 
     def _start_run(self, start_time: float) -> None:
-        """A new run (summary and per-step log) from `start_time` on the current clip."""
+        """A new run (summary and per-step log) from `start_time` on the current clip (B's too)."""
         ref = self.reference
         clip_t = ref.clip_time(start_time)
         info = RunInfo(
@@ -386,39 +524,69 @@ class PlaygroundSession:
         run = RunLog(info)
         run.begin_motion(self.motion_entry.name, planned_steps(self._clip_duration() - clip_t, self.control_dt))
         self.run = run
+        if self.ab is not None:
+            self.ab.start_run(start_time, self.motion_entry.name, self._clip_duration())
 
     def _clip_duration(self) -> float:
         return float(self.reference.lib.durations[self.reference.segment.clip])
 
-    def _robot_state(self) -> MotionState:
-        """The robot's current pose as a one-frame MotionState (for blends on motion switches)."""
-        if self.sim is None:
+    def _robot_state(self, sim: Simulator | None = None, robot=None) -> MotionState:
+        """A robot's current pose as a one-frame MotionState (for blends on motion switches): A's
+        unless `sim` and `robot` are given."""
+        sim, robot = (self.sim, self.robot) if sim is None else (sim, robot)
+        if sim is None:
             return self.reference.state(np.array([self.motion_time]))
-        d = self.sim.data
+        d = sim.data
         z3 = np.zeros((1, 3))
         return MotionState(
             root_pos=d.qpos[None, :3].copy(), root_quat_wxyz=d.qpos[None, 3:7].copy(),
-            joint_pos=d.qpos[self.sim.qadr][None].copy(), root_lin_vel=z3, root_ang_vel=z3,
-            joint_vel=np.zeros((1, len(self.sim.qadr))), key_body_pos=self.robot.key_body_positions(d)[None],
+            joint_pos=d.qpos[sim.qadr][None].copy(), root_lin_vel=z3, root_ang_vel=z3,
+            joint_vel=np.zeros((1, len(sim.qadr))), key_body_pos=robot.key_body_positions(d)[None],
         )  # fmt: skip
 
     def _switch(self, motion_id: str, blend: float) -> None:
         entry, motion = self.catalog.get_motion(motion_id, self.id)
+        ab = self.ab
         if motion_id not in self.motion_ids:
             self.motion_ids.append(motion_id)
-            self.reference.add_motion(motion)
-        self.reference.switch(self.motion_ids.index(motion_id), self.motion_time, self._robot_state(), blend)
+            for ref in self._references():  # B's library holds A's clips in A's order
+                ref.add_motion(motion)
+        clip = self.motion_ids.index(motion_id)
+        self.reference.switch(clip, self.motion_time, self._robot_state(), blend)
+        if ab is not None:  # B's clip starts where B stands
+            ab.reference.switch(clip, self.motion_time, self._robot_state(ab.sim, ab.robot), blend)
         self.motion_entry = entry
         self.run.begin_motion(entry.name, planned_steps(self._clip_duration(), self.control_dt))
+        if ab is not None:
+            ab.run.begin_motion(entry.name, planned_steps(self._clip_duration(), self.control_dt))
+
+    def _open(self, motion_id: str, clip_time: float) -> None:
+        """Play `motion_id` from clip time `clip_time`, paused: the references restart on that clip
+        and the robots are reset onto it there (a new run)."""
+        entry, motion = self.catalog.get_motion(motion_id, self.id)
+        if motion_id not in self.motion_ids:
+            self.motion_ids.append(motion_id)
+            for ref in self._references():
+                ref.add_motion(motion)
+        self._restart_references(self.motion_ids.index(motion_id))
+        self.motion_entry = entry
+        # past the end: the clip's last instant (its end itself is the start of a looping clip's next pass)
+        end = float(np.nextafter(self._clip_duration(), 0.0))
+        self._reset(min(max(clip_time, 0.0), end))
+        self.playing = False
 
     def _push(self, direction_deg: float, strength: float) -> None:
+        """The same push to A and B, at the same step."""
         if self.sim is None:
             return
         a = np.deg2rad(direction_deg)
-        self.sim.push([strength * np.cos(a), strength * np.sin(a), 0.0])
+        velocity = [strength * np.cos(a), strength * np.sin(a), 0.0]
+        self.sim.push(velocity)
+        if self.ab is not None:
+            self.ab.sim.push(velocity)
 
     def _advance(self) -> None:
-        """One control step: simulation or kinematic playback, then draw and publish."""
+        """One control step: simulation (A and B in A/B mode) or kinematic playback, then draw and publish."""
         if self.status != "running":
             return
         clip_end = self.reference.duration
@@ -426,6 +594,10 @@ class PlaygroundSession:
             self._switch(self.queue_ids.pop(0), 1.0)
         elif self.motion_time >= clip_end - 1e-9 and not self.reference.loop:
             self.status, self.reason, self.playing = "finished", "end of motion", False
+            if self.ab is not None:
+                for side in (self.side_a, self.ab.side):
+                    if side.running:
+                        side.status, side.reason = "finished", "end of motion"
             self._publish(None)
             return
         if self.sim is None:
@@ -437,43 +609,65 @@ class PlaygroundSession:
         if self.random_push > 0 and self.motion_time >= self._next_push:
             self._push(self._rng.uniform(0, 360), self.random_push)
             self._next_push += self.random_push_interval
-        rec = self.sim.step()
-        self.motion_time = self.sim.motion_time
-        self.step_count += 1
-        self.records.append(rec)
-        reason = self.sim.check(rec)
-        m = step_metrics(rec, self.sim.qadr, self.sim.tau_max, self.sim.jrange)
-        self.run.record(self.step_count, rec.motion_time, self.reference.clip_time(rec.motion_time), m, reason)
-        if reason is not None:
-            self.status, self.reason, self.playing = "failed", reason, False
-        self._draw(throttle=reason is None)
-        self._publish(m)
-        if reason is not None and self.auto_reset:
-            self.reference.restart()
-            self._reset(0.0, new_run=False)  # the fall stays in this run, as one of its events
+        ab, step_no = self.ab, self.step_count + 1
+        m = mb = fall = None
+        if ab is None or self.side_a.running:  # a fallen A lies still while B goes on
+            rec = self.sim.step()
+            self.motion_time = self.sim.motion_time
+            self.step_count = step_no
+            self.records.append(rec)
+            fall = self.sim.check(rec)
+            m = step_metrics(rec, self.sim.qadr, self.sim.tau_max, self.sim.jrange)
+            self.run.record(step_no, rec.motion_time, self.reference.clip_time(rec.motion_time), m, fall)
+        if ab is None:
+            if fall is not None:
+                self.status, self.reason, self.playing = "failed", fall, False
+        else:
+            if fall is not None:
+                self.side_a = Side("failed", fall)
+            if ab.side.running:
+                mb = self._step_b(step_no)
+                if m is None:
+                    self.motion_time = ab.sim.motion_time
+            self.step_count = step_no
+            self._settle()
+        stopped = self.status != "running"
+        self._draw(throttle=not stopped)
+        self._publish(m, mb)
+        # after a fall (not a policy that raises): both start over, the falls staying in the runs
+        faulted = ab is not None and (self.side_a.fault or ab.side.fault)
+        if stopped and self.status == "failed" and self.auto_reset and not faulted:
+            self._restart_references()
+            self._reset(0.0, new_run=False)
             self.playing = True
 
-    def _ghost_qpos(self) -> np.ndarray:
-        s = self.reference.state(np.array([self.motion_time]))
-        q = np.zeros(self.robot.model.nq)
+    def _ghost_qpos(self, reference: LiveReference | None = None, robot=None) -> np.ndarray:
+        """The reference pose now as a full qpos: A's, or that of `reference` on `robot`."""
+        reference, robot = (self.reference, self.robot) if reference is None else (reference, robot)
+        s = reference.state(np.array([self.motion_time]))
+        q = np.zeros(robot.model.nq)
         q[:3], q[3:7] = s.root_pos[0], quat.normalize(s.root_quat_wxyz[0])
-        q[self.robot.qpos_adr] = s.joint_pos[0]
+        q[robot.qpos_adr] = s.joint_pos[0]
         return q
 
     def _draw(self, throttle: bool = False) -> None:
-        """Robot from the simulator and the ghost at the reference time (kinematic: the robot is the reference).
-        With `throttle`, at most VIEW_HZ draws a second (wall clock)."""
+        """Robot from the simulator and the ghost at the reference time (kinematic: the robot is the reference);
+        in A/B mode both robots and both ghosts. With `throttle`, at most VIEW_HZ draws a second (wall clock)."""
         now = time.perf_counter()
         if throttle and now - self._last_draw < 1.0 / VIEW_HZ:
             return
         self._last_draw = now
         ghost = self._ghost_qpos()
+        ab = self.ab
         if self.sim is None:
             self.scene.update(ghost, None)
+        elif ab is not None:
+            self.scene.update_ab(self.sim.data.qpos, ghost, ab.sim.data.qpos, self._ghost_qpos(ab.reference, ab.robot))
         else:
             self.scene.update(self.sim.data.qpos.copy(), ghost)
 
-    def _publish(self, m: StepMetrics | None) -> None:
+    def _publish(self, m: StepMetrics | None, mb: StepMetrics | None = None) -> None:
+        """One stream message: A's step (`m`) and, in A/B mode, B's (`mb`) in the same message."""
         msg = {
             "seq": self.seq + 1,
             "step": self.step_count,
@@ -487,20 +681,18 @@ class PlaygroundSession:
             "speed": self.speed,
             "rtf": round(self.rtf, 3),
             "wall": time.time(),
+            **metrics_message(m),
         }
         if m is not None:
-            errors = {k: round(v, 5) for k, v in m.error_dict().items()}
-            msg.update(
-                errors=errors,
-                gating=None if m.gating is None else [round(float(g), 4) for g in m.gating],
-                torque_ratio=[round(float(r), 3) for r in m.torque_ratio],
-            )
             self.metric_rows.append({"step": self.step_count, "motion_time": self.motion_time,
-                                     "motion": self.motion_entry.name, "clip_time": msg["clip_time"], **errors,
+                                     "motion": self.motion_entry.name, "clip_time": msg["clip_time"], **msg["errors"],
                                      "max_torque_ratio": float(m.torque_ratio.max()),
                                      **({f"gate_{i}": float(g) for i, g in enumerate(m.gating)} if m.gating is not None else {})})  # fmt: skip
-        else:
-            msg.update(errors=None, gating=None, torque_ratio=None)
+        ab = self.ab
+        msg["ab"] = None if ab is None else {
+            "a": self.side_a.public(),
+            "b": {"policy": ab.entry.name, **ab.side.public(), "step": ab.steps, **metrics_message(mb)},
+        }  # fmt: skip
         with self.new_message:
             self.seq += 1
             self.messages.append((self.seq, json.dumps(json_safe(msg), allow_nan=False)))
@@ -599,19 +791,49 @@ class PlaygroundSession:
             "clip_time": round(self.reference.clip_time(self.motion_time), 4),
             "duration": float(self.reference.lib.durations[self.reference.segment.clip]),
             **{k: latest.get(k) for k in ("seq", "step", "errors", "gating", "torque_ratio")},
+            "ab": self._ab_state(latest.get("ab")),
+            "ab_message": self.ab_message,
         })  # fmt: skip
 
-    def summary(self) -> dict:
-        """The current run's summary (see run_log), with the session's status."""
-        return json_safe({**self.run.summary(), "status": self.status, "reason": self.reason})
+    def _ab_state(self, latest: dict | None) -> dict | None:
+        """A/B mode in the state: B's policy, the view's settings, each side's status and B's last step."""
+        ab = self.ab
+        if ab is None:
+            return None
+        last = (latest or {}).get("b") or {}
+        return {
+            "policy": ab.entry.public(), "offset": self.scene.ab_offset, "show": self.scene.ab_show,
+            "a": self.side_a.public(),
+            "b": {**ab.side.public(), "step": ab.steps, **{k: last.get(k) for k in ("errors", "gating", "torque_ratio")}},
+            "joint_names": list(ab.sim.cfg.joint_names),
+        }  # fmt: skip
 
-    def run_csv(self) -> str:
-        """Every stored step of the current run as CSV."""
-        return self.run.csv_text()
+    def summary(self) -> dict:
+        """The current run's summary (see run_log), with the session's status; in A/B mode with A's
+        own status and B's run summary under `ab`."""
+        ab = self.ab
+        status, reason = (self.status, self.reason) if ab is None else (self.side_a.status, self.side_a.reason)
+        return json_safe({**self.run.summary(), "status": status, "reason": reason,
+                          "ab": None if ab is None else ab.summary()})  # fmt: skip
+
+    def _side_run(self, side: str):
+        if side == "a":
+            return self.run
+        if side == "b" and self.ab is not None:
+            return self.ab.run
+        raise ValueError("side b: A/B mode is off" if side == "b" else f"side must be a or b, got {side!r}")
+
+    def run_csv(self, side: str = "a") -> str:
+        """Every stored step of the current run as CSV: A's, or B's (`side` "b") in A/B mode."""
+        return self._side_run(side).csv_text()
 
     def run_json(self) -> str:
-        """The current run's summary and every stored step, as JSON text."""
-        return self.run.json_text(self.summary())
+        """The current run's summary and every stored step, as JSON text; B's the same way under `ab`."""
+        summary = self.summary()
+        text = self.run.json_text(summary)
+        ab = self.ab
+        b_text = "null" if ab is None else ab.run.json_text(summary["ab"])
+        return text[:-1] + ', "ab": ' + b_text + "}"
 
     def episode(self) -> Episode:
         return Episode(records=list(self.records), reason=self.reason or "session")

@@ -153,7 +153,7 @@ def _answer(session, action: str, args: dict):
     if action == "summary":
         return session.summary()
     if action == "run_csv":
-        return session.run_csv()
+        return session.run_csv(args.get("side", "a"))
     if action == "run_json":
         return session.run_json()
     if action == "recording":
@@ -329,7 +329,7 @@ class RemoteSession:
     def command(self, action: str, **args) -> None:
         self.last_seen = time.time()
         ids = args.get("motion_ids") or ([args["motion_id"]] if args.get("motion_id") else [])
-        pol = [args["policy_id"]] if action == "policy" and args.get("policy_id") else []
+        pol = [args["policy_id"]] if action in ("policy", "ab") and args.get("policy_id") else []
         self._state = self.call(action, entries=self._entries(ids, pol), **args)
         self._view_port = int(self._state["viser_port"])  # a policy of another robot variant gets a new view
 
@@ -347,8 +347,8 @@ class RemoteSession:
         return self.call("summary")
 
     # An hour-long run formats for seconds: the exports get the recording's time limit.
-    def run_csv(self) -> str:
-        return self.call("run_csv", timeout=120)
+    def run_csv(self, side: str = "a") -> str:
+        return self.call("run_csv", timeout=120, side=side)
 
     def run_json(self) -> str:
         return self.call("run_json", timeout=120)

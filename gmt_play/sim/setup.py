@@ -9,7 +9,7 @@ from gmt_play.policy.load import LoadedPolicy, load_policy
 from gmt_play.robot.robot import Robot
 from gmt_play.sim.loop import Simulator, build_robot
 from gmt_play.sim.options import SimOptions
-from gmt_play.sim.reference import LibReference
+from gmt_play.sim.reference import LibReference, bake_reference
 
 
 @dataclass
@@ -27,8 +27,6 @@ def reference_for(loaded: LoadedPolicy, robot: Robot, motion_path: str | None, f
             raise ValueError(
                 f"{loaded.policy.path}: mjlab tracking policies carry their own motion and track only it; drop --motion"
             )
-        from gmt_play.policy.mjlab import bake_reference
-
         ref = bake_reference(loaded.policy, robot, loaded.config.control_dt, loaded.config.extra["body_names"])
         return ref, "baked motion"
     if motion is None:

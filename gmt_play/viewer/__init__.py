@@ -6,7 +6,10 @@ Kept import-light (the CLI imports `gmt_play.viewer.cli` for every command); `Mo
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gmt_play.viewer.app import MotionViewer, Playback, demo_motion
 
 __all__ = ["MotionViewer", "Playback", "demo_motion"]
 

@@ -201,7 +201,7 @@ class MotionViewer:
         with self.server.atomic():
             self.scene.update_from_mjdata(self.data)
             offset = np.asarray(self.scene.fixed_bodies_frame.position)
-            self._keys.batched_positions = self.robot.key_body_positions(self.data) + offset
+            self._keys.batched_positions = (self.robot.key_body_positions(self.data) + offset).astype(np.float32)
 
     def _refresh(self) -> None:
         with self._lock:

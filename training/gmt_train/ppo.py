@@ -9,43 +9,12 @@ classes have no place for either.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
 
 import torch
 from torch import nn
 
-from gmt_train.models import Critic, ModelConfig, MoEActor, RunningNorm
-
-
-@dataclass
-class PPOConfig:
-    steps_per_env: int = 24
-    # 2 passes over each rollout: on 2 CPU cores it learned fastest per wall-clock minute of the
-    # settings compared (docs/experiments/2026-12-19-training-speed.md; rsl-rl's 5 spends 60 % of
-    # an iteration in the update).
-    epochs: int = 2
-    minibatches: int = 4
-    gamma: float = 0.99
-    lam: float = 0.95
-    clip: float = 0.2
-    value_clip: float = 0.2  # 0 turns value clipping off (plain squared error)
-    value_coef: float = 1.0
-    entropy_coef: float = 0.005
-    lr: float = 1e-3
-    desired_kl: float = 0.01
-    max_grad_norm: float = 1.0
-    # Clip the actor's and the critic's gradients each to max_grad_norm. One joint clip (rsl-rl's) let
-    # the critic's gradient (norm 300-2 000 on unscaled returns of ~230) shrink the actor's (norm ~3)
-    # by a factor that changed from minibatch to minibatch (measured on the calibration run).
-    separate_grad_clip: bool = True
-    max_std: float | None = None  # project the action std below this after every step (None: free)
-    # A fixed step size for the critic. None: the actor's KL-adaptive one (rsl-rl's single optimizer).
-    # Measured on training/runs/refskip: the KL rule held the shared step size at its 1e-5 floor for
-    # 95 % of 880 iterations, and the critic's squared error rose to ~700 on returns of ~600.
-    critic_lr: float | None = None
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from gmt_train.networks import Critic, ModelConfig, MoEActor, RunningNorm
+from gmt_train.run_config import PPOConfig
 
 
 class ActorCritic(nn.Module):

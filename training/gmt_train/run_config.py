@@ -1,8 +1,12 @@
-"""Run configurations (`gmt-train teacher --config C`): nested dataclasses from TOML/JSON."""
+"""Run configurations (`gmt-train teacher --config C`): the dataclasses a TOML/JSON run config fills.
+
+A file's tables map onto the nested dataclasses (`[env]`, `[env.rewards]`, `[ppo]`, `[net]`, ...);
+values are converted by field type (`typed_config`), so a bad one is refused with the file, the
+field and the type it should have. Torch-free: the command line reads configs without the learner.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -12,13 +16,17 @@ try:  # Python 3.11+
 except ImportError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from gmt_train.env.adaptive_sampling import SamplingConfig
-from gmt_train.env.config import EnvConfig, ObsConfig, RandomizationConfig, RewardConfig
-from gmt_train.ppo import PPOConfig
+from gmt_train.env.config import EnvConfig
+from gmt_train.typed_config import from_dict
+
+# Runs go under the current directory (`runs/<name>`, ignored by git) unless a config names a folder.
+DEFAULT_OUT_DIR = "runs"
 
 
 @dataclass
 class NetConfig:
+    """The networks' shape; `networks.ModelConfig` is this plus the input layout of one run."""
+
     experts: int = 4
     moe: bool = True
     hidden: tuple[int, ...] = (128, 64)
@@ -30,12 +38,43 @@ class NetConfig:
     # checkpoints made without a critic encoder (the default run), so that they resume.
     critic_window: bool = True
     # The actor's mean = the reference's next joint positions as an action + a learned correction
-    # (models.ModelConfig.ref_skip). Off by default; a checkpoint resumes only with the setting it
-    # was trained with (the actor's output means something else).
+    # (networks.ModelConfig). Off by default; a checkpoint resumes only with the setting it was
+    # trained with (the actor's output means something else).
     ref_skip: bool = False
     # The width of `gmt-train ablate`'s plain-PPO actor (empty: `hidden`), so the baseline can be an
     # MLP 256-128 while the experts stay 128-64.
     plain_hidden: tuple[int, ...] = ()
+
+
+@dataclass
+class PPOConfig:
+    steps_per_env: int = 24
+    # 2 passes over each rollout: on 2 CPU cores it learned fastest per wall-clock minute of the
+    # settings compared (docs/experiments/2026-12-19-training-speed.md; rsl-rl's 5 spends 60 % of
+    # an iteration in the update).
+    epochs: int = 2
+    minibatches: int = 4
+    gamma: float = 0.99
+    lam: float = 0.95
+    clip: float = 0.2
+    value_clip: float = 0.2  # 0 turns value clipping off (plain squared error)
+    value_coef: float = 1.0
+    entropy_coef: float = 0.005
+    lr: float = 1e-3
+    desired_kl: float = 0.01
+    max_grad_norm: float = 1.0
+    # Clip the actor's and the critic's gradients each to max_grad_norm. One joint clip (rsl-rl's) let
+    # the critic's gradient (norm 300-2 000 on unscaled returns of ~230) shrink the actor's (norm ~3)
+    # by a factor that changed from minibatch to minibatch (measured on the calibration run).
+    separate_grad_clip: bool = True
+    max_std: float | None = None  # project the action std below this after every step (None: free)
+    # A fixed step size for the critic. None: the actor's KL-adaptive one (rsl-rl's single optimizer).
+    # Measured on training/runs/refskip: the KL rule held the shared step size at its 1e-5 floor for
+    # 95 % of 880 iterations, and the critic's squared error rose to ~700 on returns of ~600.
+    critic_lr: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 
 @dataclass
@@ -50,7 +89,7 @@ class RunConfig:
     checkpoint_every: int = 25  # iterations
     eval_every: int = 50
     eval_seconds: float = 10.0
-    out_dir: str = "runs"
+    out_dir: str = DEFAULT_OUT_DIR
     seed: int = 0
     env: EnvConfig = field(default_factory=EnvConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -60,7 +99,7 @@ class RunConfig:
     student_lr: float = 5e-4
     student_epochs: int = 3
     # Torch threads for the update. 0: chosen by measured update time between 1 and env.threads
-    # (train.ThreadChooser), so a busy core never stalls the update; N > 0 fixes it.
+    # (teacher.ThreadChooser), so a busy core never stalls the update; N > 0 fixes it.
     learner_threads: int = 0
 
     def to_dict(self) -> dict:
@@ -71,34 +110,21 @@ class RunConfig:
         return Path(self.out_dir) / self.name
 
 
-_NESTED = {"env": EnvConfig, "ppo": PPOConfig, "net": NetConfig, "obs": ObsConfig, "rewards": RewardConfig,
-           "randomization": RandomizationConfig, "sampling": SamplingConfig}  # fmt: skip
-
-
-def _build(cls, d: dict, where: str):
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - set(fields))
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown}; known: {sorted(fields)}")
-    kw = {}
-    for k, v in d.items():
-        if k in _NESTED and isinstance(v, dict):
-            kw[k] = _build(_NESTED[k], v, f"{where}.{k}")
-        elif isinstance(v, list) and k in ("hidden", "gate_hidden", "critic_hidden", "plain_hidden", "terrain_height", "gravity_range",
-                                           "friction_range", "base_mass_range", "base_com_range", "push_velocity",
-                                           "motor_strength_range", "action_delay_range"):  # fmt: skip
-            kw[k] = tuple(v)
-        else:
-            kw[k] = v
-    return cls(**kw)
+def run_config_from_dict(d: dict, source: str) -> RunConfig:
+    """A RunConfig from a table (a parsed file, a checkpoint's `run_config`, a config.json as run)."""
+    return from_dict(RunConfig, d, source)
 
 
 def load_run_config(path: str | None, overrides: dict | None = None) -> RunConfig:
+    """The config in `path` (TOML, or JSON by suffix; None: the defaults) with top-level `overrides`."""
     d: dict = {}
     if path:
         p = Path(path)
         text = p.read_text()
-        d = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        try:
+            d = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+            raise ValueError(f"{p}: not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {err}") from err
     for k, v in (overrides or {}).items():
         d[k] = v
-    return _build(RunConfig, d, path or "config")
+    return run_config_from_dict(d, path or "config")

@@ -18,12 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-try:  # Python 3.11+
-    import tomllib
-except ImportError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-from gmt_train.run_config import RunConfig, _build, load_run_config
+from gmt_train.run_config import DEFAULT_OUT_DIR, RunConfig, load_run_config, run_config_from_dict, tomllib
 
 
 @dataclass
@@ -58,12 +53,12 @@ def _merge(a: dict, b: dict) -> dict:
 def candidate_config(base: RunConfig, cand: Candidate, out_dir: str) -> RunConfig:
     d = _merge(base.to_dict(), cand.overrides)
     d.update(name=f"{base.name}_speed_{cand.name}", out_dir=out_dir, eval_every=0, total_samples=10**12)
-    return _build(RunConfig, d, f"candidate {cand.name}")
+    return run_config_from_dict(d, f"candidate {cand.name}")
 
 
 def train_for(cfg: RunConfig, minutes: float, snapshots: int) -> tuple[list[dict], dict]:
     """Train from scratch for `minutes` of iteration time; model copies at each 1/snapshots of it."""
-    from gmt_train.train import train_teacher
+    from gmt_train.teacher import train_teacher
 
     marks = [minutes * 60 * (k + 1) / snapshots for k in range(snapshots)]
     taken: list[dict] = []
@@ -87,8 +82,8 @@ def train_for(cfg: RunConfig, minutes: float, snapshots: int) -> tuple[list[dict
 
 def run(base_path: str | None, candidates: list[Candidate], minutes: float, snapshots: int, out_dir: str,
         only: list[str] | None = None) -> list[dict]:  # fmt: skip
-    from gmt_train.evaluate import evaluate
-    from gmt_train.train import split_data
+    from gmt_train.env_eval import evaluate
+    from gmt_train.teacher import split_data
 
     base = load_run_config(base_path)
     results = []
@@ -175,3 +170,16 @@ def main(args) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
+
+
+def register(sub) -> None:
+    ss = sub.add_parser("speed-study", help="learning per wall-clock minute of training settings (equal wall time)")
+    ss.add_argument("candidates", help="TOML with `base` and [[candidates]] name + overrides")
+    ss.add_argument("--config", default=None, help="base run config (default: the file's `base`)")
+    ss.add_argument("--minutes", type=float, default=10.0, help="training wall time per candidate")
+    ss.add_argument("--snapshots", type=int, default=4, help="evaluations along the way")
+    ss.add_argument("--only", nargs="*", default=None, help="candidate names to run")
+    ss.add_argument("--runs-root", default=DEFAULT_OUT_DIR, help="where candidates' run folders go")
+    ss.add_argument("--out", required=True, help="folder for speed_study.{md,json,png}")
+    ss.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    ss.set_defaults(func=main)

@@ -41,7 +41,7 @@ import pickle
 import struct
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -54,6 +54,30 @@ try:  # numpy >= 2
 except ImportError:  # pragma: no cover - numpy 1.x
     from numpy.core import multiarray as _multiarray
     from numpy.core import numeric as _numeric
+
+# numpy's stubs leave out its private pickle helper, which protocol-5 array pickles name.
+_frombuffer: Any = _numeric._frombuffer  # pyright: ignore[reportAttributeAccessIssue]
+
+if TYPE_CHECKING:
+
+    class _PyUnpickler(pickle._Unpickler):
+        """The pure-Python unpickler's state and opcode handlers, which typeshed's stub leaves out."""
+
+        dispatch: ClassVar[dict[int, Callable[[Any], None]]]
+        stack: list[Any]
+        metastack: list[list[Any]]
+        append: Callable[[Any], None]
+        read: Callable[[int], bytes]
+        readinto: Callable[[bytearray], int]
+
+        def load_append(self) -> None: ...
+        def load_appends(self) -> None: ...
+        def load_setitem(self) -> None: ...
+        def load_setitems(self) -> None: ...
+        def load_additems(self) -> None: ...
+
+else:
+    _PyUnpickler = pickle._Unpickler
 
 _BUILTINS = (
     "dict", "list", "tuple", "set", "frozenset", "int", "float", "complex", "bool",
@@ -104,7 +128,7 @@ def _shape_count(shape: Any) -> int | None:
     return math.prod(int(n) for n in shape)
 
 
-class SafeUnpickler(pickle._Unpickler):
+class SafeUnpickler(_PyUnpickler):
     """Unpickler whose `find_class` admits only the globals listed in the module docstring and whose
     every allocation is charged to the budgets from `limits` before it happens."""
 
@@ -150,7 +174,7 @@ class SafeUnpickler(pickle._Unpickler):
             table[(mod, "_reconstruct")] = self._reconstruct
             table[(mod, "scalar")] = _multiarray.scalar
         for mod in ("numpy.core.numeric", "numpy._core.numeric"):
-            table[(mod, "_frombuffer")] = _numeric._frombuffer
+            table[(mod, "_frombuffer")] = _frombuffer
         table[("numpy", "dtype")] = np.dtype
         table[("numpy", "ndarray")] = _NDARRAY
         return table
@@ -169,7 +193,7 @@ class SafeUnpickler(pickle._Unpickler):
         rules[_latin1_encode] = self._check_encode
         rules[self._reconstruct] = self._check_nothing  # checks its own shape
         rules[_multiarray.scalar] = self._check_scalar
-        rules[_numeric._frombuffer] = self._check_frombuffer
+        rules[_frombuffer] = self._check_frombuffer
         rules[np.dtype] = self._check_nothing  # a dtype holds no data; arrays of it are checked
         return rules
 
@@ -203,12 +227,13 @@ class SafeUnpickler(pickle._Unpickler):
         # str(x) of anything else is its repr, which can be any size (a list of a million refs).
         if not args:
             return
-        if isinstance(args[0], str) or isinstance(args[0], _NUMBER):
+        src = args[0]
+        if isinstance(src, str) or isinstance(src, _NUMBER):
             return
-        if isinstance(args[0], (bytes, bytearray)) and (len(args) > 1 or kwargs):  # decoding
-            self._charge(f"{name} of {len(args[0])} bytes", nbytes=4 * len(args[0]))
+        if isinstance(src, (bytes, bytearray)) and (len(args) > 1 or kwargs):  # decoding
+            self._charge(f"{name} of {len(src)} bytes", nbytes=4 * len(src))
             return
-        raise self._refuse(f"{name} of a {type(args[0]).__name__} (only of text, bytes with an encoding, or numbers)")
+        raise self._refuse(f"{name} of a {type(src).__name__} (only of text, bytes with an encoding, or numbers)")
 
     def _check_number(self, name: str, args: tuple, kwargs: dict) -> None:
         if not all(isinstance(a, (*_NUMBER, *_TEXT)) for a in (*args, *kwargs.values())):
@@ -293,13 +318,15 @@ class SafeUnpickler(pickle._Unpickler):
         inst = self.stack[-1]
         if type(inst) is np.ndarray:
             self._check_array_state(inst, state)
+            inst.__setstate__(state)
         elif isinstance(inst, np.dtype):
             # (version, byteorder, subarray, names, fields, ...): motion files hold plain dtypes
             if not isinstance(state, tuple) or len(state) > 9 or any(s is not None for s in state[2:5]):
                 raise self._refuse("numpy dtype state with fields or subarrays (motion arrays are plain numbers)")
+            # numpy's stubs leave out dtype.__setstate__, which unpickling a dtype calls.
+            inst.__setstate__(state)  # pyright: ignore[reportAttributeAccessIssue]
         else:
             raise self._refuse(f"BUILD of a {type(inst).__name__} (only numpy arrays and dtypes take state)")
-        inst.__setstate__(state)
 
     def _check_array_state(self, arr: np.ndarray, state: Any) -> None:
         """ndarray.__setstate__((version,) shape, dtype, fortran, data): numpy trusts the shape; we check
@@ -382,7 +409,7 @@ class SafeUnpickler(pickle._Unpickler):
         )
 
 
-def _counted(load: Callable[[SafeUnpickler], None]) -> Callable[[SafeUnpickler], None]:
+def _counted(load: Callable[[Any], None]) -> Callable[[Any], None]:
     """Every opcode makes at most one object (containers from calls are charged by their rules)."""
 
     def step(self: SafeUnpickler) -> None:

@@ -22,8 +22,8 @@ from gmt_play.robot.presets import get_preset
 from gmt_train.env import observations as obs
 from gmt_train.env.adaptive_sampling import AdaptiveSampler
 from gmt_train.env.config import EnvConfig
-from gmt_train.env.model import ModelPool
 from gmt_train.env.rewards import compute_rewards
+from gmt_train.env.robot_model import ModelPool
 
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -300,7 +300,7 @@ class TrackingEnv(_VecEnvBase):
 
         q = self.qpos[:, self.qadr]
         qd = self.qvel[:, self.vadr]
-        prop = obs.proprio(self.sensor("imu_ang_vel"), self.sensor("imu_quat"), q, self.default, qd.copy(),
+        prop = obs.proprio(self.sensor("imu_ang_vel"), self.sensor("imu_quat"), q, self.default, qd,
                            self.last_action).astype(np.float32)  # fmt: skip
         targets = np.zeros((self.num_envs, 0), np.float32)
         if len(self.offsets):
@@ -308,12 +308,9 @@ class TrackingEnv(_VecEnvBase):
         root_q = self.qpos[:, 3:7]
         local = obs.local_key_bodies(self.key_bodies(), self.qpos[:, :3], root_q).reshape(self.num_envs, -1)
         foot_z = np.stack([self.sensor("foot0_pos")[:, 2], self.sensor("foot1_pos")[:, 2]], axis=1)
-        params = self._variant_params[self.env_model]
-        strength = self._variant_strength[self.env_model]
-        privileged = np.concatenate(
-            [quat.rotate_inv(quat.yaw_quat(root_q), self.qvel[:, :3]), self.qpos[:, 2:3], local,
-             (foot_z < 0.06).astype(np.float64), params, strength], axis=1,
-        ).astype(np.float32)  # fmt: skip
+        privileged = obs.privileged(root_q, self.qvel[:, :3], self.qpos[:, 2:3], local, foot_z,
+                                    self._variant_params[self.env_model],
+                                    self._variant_strength[self.env_model]).astype(np.float32)  # fmt: skip
         history = self.history.reshape(self.num_envs, -1)
         student = np.concatenate([prop, history, targets], axis=1)
         teacher = np.concatenate([prop, privileged, targets], axis=1)
