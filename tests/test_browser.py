@@ -221,20 +221,12 @@ def test_simulated_session_moves_and_streams_gating_and_errors(page):
     page.wait_for_function("document.getElementById('speed-value').textContent.startsWith('0.10')")
     page.select_option("#motion-select", _motion_id(page, "arm_circles"))
     page.wait_for_function("document.getElementById('motion-name').textContent === 'arm_circles'")
-    # The first pause must land well before the fall, leaving time to run on: on a slow page it
-    # can land late (seen at 1.3 s, 0.2 s before the fall; 1.04 s three times in a row), so start
-    # over when it leaves under 0.3 s.
-    for attempt in range(3):
-        page.click("#reset")  # from the start of the clip, playing
-        page.wait_for_function("Number(document.getElementById('motion-time').textContent) < 0.6", polling=POLL_MS)
-        _wait_running(page)
-        page.click("#pause")
-        _wait_paused(page)
-        t_a = float(_text(page, "#motion-time"))
-        print(f"first pause, try {attempt + 1}: t = {t_a} s")
-        if t_a < 1.2:
-            break
-    assert t_a < 1.2, f"could not pause before t = 1.2 s in three tries (last at {t_a} s)"
+    # Paused well before the fall without racing a slow page: the `open` control (what a deep link
+    # sends) resets the robot onto the clip at 0.5 s, paused.
+    page.evaluate("id => control('open', {motion_id: id, time: 0.5})", _motion_id(page, "arm_circles"))
+    page.wait_for_function("document.getElementById('motion-time').textContent === '0.50'", polling=POLL_MS)
+    _wait_paused(page)
+    t_a = float(_text(page, "#motion-time"))
     time.sleep(1.0)  # the renderer catches up with the paused scene
     a = _view_pixels(page, ARTIFACTS / "playground-view-a.png")
     page.click("#play")
