@@ -161,6 +161,7 @@ def test_a_b_that_cannot_load_or_keep_step_leaves_a_running(session, catalog, po
     assert s.state()["step"] > step
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 @pytest.mark.skipif(not SHIPPED.exists(), reason=f"{SHIPPED} is not there")
 def test_a_fallen_side_stops_while_the_other_goes_on(tmp_path, policies_dir):
     folder = tmp_path / "policies"
@@ -194,6 +195,7 @@ def test_a_fallen_side_stops_while_the_other_goes_on(tmp_path, policies_dir):
         s.close()
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_the_api_carries_both_sides(tmp_path, policies_dir):
     """Through a session process: A/B on and off, the view settings, stream, state and exports."""
     cfg = ServeConfig(data_dir=tmp_path / "data", policies_dir=policies_dir, allowed_hosts=["testserver"])

@@ -65,6 +65,7 @@ def test_health_catalog_and_openapi(client):
     assert client.get("/").status_code == 200
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_kinematic_session_streams_and_obeys_controls(client):
     sid = new_session(client)
     st = client.get(f"/api/sessions/{sid}").json()
@@ -92,6 +93,7 @@ def test_kinematic_session_streams_and_obeys_controls(client):
     assert client.post("/api/sessions/deadbeef/control", json={"action": "play"}).status_code == 404
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_simulated_session_streams_errors_gating_and_downloads(tmp_path, policies_dir):
     with make_client(tmp_path, policies_dir) as c:
         p = c.get("/api/policies").json()
@@ -122,6 +124,7 @@ def test_simulated_session_streams_errors_gating_and_downloads(tmp_path, policie
         )
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_uploads_good_bad_and_hostile(client, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the evil pickle would create MARKER here
     sid = new_session(client)
@@ -176,6 +179,7 @@ def test_uploads_good_bad_and_hostile(client, tmp_path, monkeypatch):
     )
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_policy_upload(client, policies_dir):
     sid = new_session(client)
     onnx = next(policies_dir.glob("*.onnx")).read_bytes()
@@ -187,6 +191,7 @@ def test_policy_upload(client, policies_dir):
     assert r.status_code == 400 and "junk.onnx" in r.json()["detail"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_session_cap_and_cleanup(tmp_path):
     # The idle timeout leaves room for spawning two session processes on a busy machine (seconds
     # each at a load of 8 or more) before the third request, which must find both alive.
@@ -204,6 +209,7 @@ def test_session_cap_and_cleanup(tmp_path):
         assert c.get(f"/api/sessions/{b}").status_code == 404
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_slow_stream_client_does_not_stall_others(client):
     a, b = new_session(client), new_session(client)
     with client.websocket_connect(f"/api/sessions/{a}/stream"):
@@ -213,6 +219,7 @@ def test_slow_stream_client_does_not_stall_others(client):
         assert time.time() - t < 5.0 and msgs[-1]["seq"] > msgs[0]["seq"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_viser_view_is_proxied(client):
     import viser
 
@@ -274,6 +281,7 @@ def test_serve_refuses_nothing_silently_on_public_hosts(capsys, monkeypatch, tmp
     np.testing.assert_equal(seen["port"], 8000)
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_a_crashed_session_process_leaves_the_server_and_other_sessions_running(client):
     import os
     import signal
@@ -291,6 +299,7 @@ def test_a_crashed_session_process_leaves_the_server_and_other_sessions_running(
     assert msgs[-1]["seq"] > msgs[0]["seq"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_a_command_to_a_process_that_just_died_is_a_404_not_a_crash(client):
     """The pipe can break before the reader thread sees the process go (seen under load in CI)."""
     sid = new_session(client)
@@ -313,6 +322,7 @@ def test_a_command_to_a_process_that_just_died_is_a_404_not_a_crash(client):
         session._conn = real
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_a_closed_stream_is_noticed_while_nothing_flows(client):
     sid = new_session(client)
     client.post(f"/api/sessions/{sid}/control", json={"action": "pause"})
@@ -328,6 +338,7 @@ def test_a_closed_stream_is_noticed_while_nothing_flows(client):
     assert session.stream_clients == 0  # the reaper may now close the session when it goes idle
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_seek_after_a_loop_and_play_after_a_fall(tmp_path, policies_dir):
     with make_client(tmp_path, policies_dir) as c:
         sid = new_session(c)
@@ -347,6 +358,7 @@ def test_seek_after_a_loop_and_play_after_a_fall(tmp_path, policies_dir):
         assert st["clip_time"] == pytest.approx(1.0, abs=1e-6) and st["motion_time"] > st["duration"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_uploads_from_the_3d_view(tmp_path):
     """viser's upload button: stored and validated like POST uploads, then played; bad files are reported."""
     wave = (REPO / "motions" / "wave.npz").read_bytes()
@@ -368,6 +380,7 @@ def test_uploads_from_the_3d_view(tmp_path):
             assert "my_wave" in names and "evil" not in names
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_human_motion_uploads_are_retargeted(client):
     from conftest import shared_path
 
@@ -382,6 +395,7 @@ def test_human_motion_uploads_are_retargeted(client):
     assert bad.status_code == 400 and "broken.bvh" in bad.json()["detail"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_open_puts_the_clip_paused_at_a_time(tmp_path, policies_dir):
     """`open` (the page's deep links): that clip, paused, the robot reset onto it at that clip time."""
     with make_client(tmp_path, policies_dir) as c:
@@ -419,6 +433,7 @@ def _atlas_policies(tmp_path: Path, policies_dir: Path) -> Path:
     return folder
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_expert_atlas_is_served_confined_to_its_folder(tmp_path, policies_dir):
     folder = _atlas_policies(tmp_path, policies_dir)
     gating_policy(folder, name="no_atlas")

@@ -162,6 +162,7 @@ def test_an_oversized_body_is_refused_before_it_is_read_on_a_real_server(tmp_pat
 # -- 2. quota and freeing ----------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_upload_quota_per_session_and_uploads_freed_with_the_session(tmp_path):
     with client(tmp_path, session_processes=False, max_uploads_per_session=2) as c:
         catalog = c.app.state.catalog
@@ -273,6 +274,7 @@ def test_a_session_thread_that_stops_frees_its_slot(tmp_path):
         new_session(c)
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_a_killed_session_process_ends_its_stream_and_frees_its_slot(tmp_path):
     with client(tmp_path, max_sessions=1) as c:
         sid = new_session(c)
@@ -287,6 +289,7 @@ def test_a_killed_session_process_ends_its_stream_and_frees_its_slot(tmp_path):
         assert r.status_code == 404 and "exit code -9" in r.json()["detail"]
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_a_hung_session_process_gives_503_with_the_reason_and_is_stopped(tmp_path):
     with client(tmp_path, max_sessions=1, session_grace_s=1.5) as c:
         sid = new_session(c)

@@ -272,6 +272,7 @@ def test_teacher_observation_layout(motions):
     assert ablation.obs_sizes["teacher"] == 74 + 85 + 59  # next frame only
 
 
+@pytest.mark.slow  # a session process (spawned) or a live server
 def test_ray_runner_matches_the_in_process_runner(motions):
     pytest.importorskip("ray")
     from gmt_train.env.sharded_env import ShardedEnv
