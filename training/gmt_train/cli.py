@@ -4,6 +4,7 @@ heavy imports (torch, MuJoCo, the environment) happen on use."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -38,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Idle OpenMP threads sleep instead of spinning: on a shared 2-core machine a spinning waiter
+    # holds the core the other update thread needs (the update took 2-7x longer, see docs/benchmarks.md).
+    # Set before torch is first imported; an explicit OMP_WAIT_POLICY wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
