@@ -19,9 +19,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 from urllib.parse import quote
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gmt_play.policy.onnx_policy import OnnxPolicy
 
 # key -> (label, unit). Robot features come from the simulated state, ref_ ones from the reference motion.
 FEATURES: dict[str, tuple[str, str]] = {
@@ -358,7 +362,7 @@ def check_gating(policy: str, config: str | None = None, spec: str | None = None
     loaded = load_policy(policy, config, spec)
     pol = loaded.policy
     if hasattr(pol, "gating_name"):  # ONNX: the output is known without running the graph
-        if pol.gating_name:
+        if cast("OnnxPolicy", pol).gating_name:
             return loaded
         outputs = getattr(pol, "output_names", [])
         raise NoGatingError(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 
 def register(sub) -> None:
     from gmt_play.sim.cli import add_disturbance_args, add_policy_args
@@ -42,7 +44,7 @@ def _eval(args) -> int:
     from gmt_play.sim.cli import options_from_args
 
     setup = EvalSetup(args.policy, args.config, args.spec, args.robot_xml, args.fps)
-    motions: list[str | None] = expand_motions(args.motions) or [None]
+    motions: Sequence[str | None] = expand_motions(args.motions) or [None]
     base = options_from_args(args, args.duration)
     jobs = [EvalJob(i, m, base) for i, m in enumerate(motions)]
     for name, values in parse_sweep(args.sweep).items():

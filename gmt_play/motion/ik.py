@@ -27,7 +27,7 @@ iteration is set by the number of numpy calls, not by the number of tasks.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Protocol, cast
 
 import daqp
 import mujoco
@@ -151,7 +151,7 @@ class TaskQP:
     def __init__(
         self,
         robot: Robot,
-        point_bodies: Sequence[int],
+        point_bodies: Sequence[int] | np.ndarray,
         point_offsets: np.ndarray,
         rotation_bodies: Sequence[int],
         reference_cost: np.ndarray,
@@ -239,10 +239,11 @@ class TaskQP:
             self._wa = a * self.w2[:, None]
             self._h = a.T @ self._wa
             self._h.flat[:: self.nv + 1] += self._diag
-        c = r @ self._wa
+        h, wa = cast(np.ndarray, self._h), cast(np.ndarray, self._wa)  # set by the first relinearization
+        c = r @ wa
         mujoco.mj_differentiatePos(self.model, self._dq, 1.0, self.reference, d.qpos)
         c += self.reference_w2 * self._dq
-        return self.step(self._h, c, step, fresh_rows=relinearize)
+        return self.step(h, c, step, fresh_rows=relinearize)
 
     def _bounds(self, step: float) -> tuple[np.ndarray, np.ndarray]:
         """Simple bounds on dq: the joints stay in range (a `joint_limit_gain` share of the way to
@@ -270,7 +271,7 @@ class TaskQP:
             b = None
         else:
             a, gap = rows
-            b = self.soft_rows.gain * (gap if fresh_rows else gap - a @ self._moved)
+            b = cast(SoftRows, self.soft_rows).gain * (gap if fresh_rows else gap - a @ self._moved)
             n = b.size
             bu = np.concatenate([upper, b])
             bl = np.concatenate([lower, np.full(n, -INF)])

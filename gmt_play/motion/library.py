@@ -68,7 +68,8 @@ class MotionState:
 class MotionLib:
     """Clips packed frame after frame. Query with clip ids and times (seconds)."""
 
-    def __init__(self, motions: list[Motion], robot: Robot, dtype=np.float32, smooth_window: int = SMOOTH_WINDOW):
+    def __init__(self, motions: list[Motion], robot: Robot, dtype: type[np.floating] = np.float32,
+                 smooth_window: int = SMOOTH_WINDOW):  # fmt: skip
         if not motions:
             raise ValueError("MotionLib needs at least one motion")
         self.robot = robot

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gmt_play.obs.spec import HistoryGroup, ObsSpec, ReferenceGroup, TermSpec
+from gmt_play.obs.spec import HistoryGroup, Item, ObsSpec, ReferenceGroup, TermSpec
 
 GMT_ANKLES = [4, 5, 10, 11]  # 23-DoF indices of the ankle joints, whose velocity GMT hides
 
@@ -74,7 +74,7 @@ def gmt_play_spec(next_frame: bool = True, window_offsets: list[int] | None = No
     proprio (74), `history` steps of proprio, the next frame g (offset 1, 59 values) and a future
     window of g at `window_offsets` (policy steps) that the policy's conv encoder reads."""
     window = GMT_PLAY_WINDOW if window_offsets is None else list(window_offsets)
-    items = [*gmt_proprio(), HistoryGroup(length=history, terms=gmt_proprio(), name="proprio_history")]
+    items: list[Item] = [*gmt_proprio(), HistoryGroup(length=history, terms=gmt_proprio(), name="proprio_history")]
     if next_frame:
         items.append(ReferenceGroup(offsets=[1], terms=motion_target_terms(), name="next_frame"))
     if window:
@@ -91,7 +91,7 @@ def gmt_play_teacher_spec(next_frame: bool = True, window_offsets: list[int] | N
     window = GMT_PLAY_WINDOW if window_offsets is None else list(window_offsets)
     privileged = [TermSpec("root_lin_vel_heading"), TermSpec("root_height"), TermSpec("key_body_pos_local"),
                   TermSpec("feet_contact"), TermSpec("dynamics_params"), TermSpec("motor_strength")]  # fmt: skip
-    items = [*gmt_proprio(), *privileged]
+    items: list[Item] = [*gmt_proprio(), *privileged]
     if next_frame:
         items.append(ReferenceGroup(offsets=[1], terms=motion_target_terms(), name="next_frame"))
     if window:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -24,13 +24,20 @@ class Reference(Protocol):
     stream): the loop then queries many steps ahead in one call.
     """
 
-    duration: float
+    @property
+    def duration(self) -> float: ...  # read-only: a plain attribute or a property both satisfy it
 
     def state(self, times: np.ndarray) -> MotionState: ...
 
     def body_pose(self, body: str, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World position (H, 3) and quaternion (H, 4, wxyz) of a named body; optional."""
         ...
+
+
+class _BodyPosesReference(Reference, Protocol):
+    """A reference with the optional all-bodies query (see Reference)."""
+
+    def body_poses(self, bodies: tuple[str, ...], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @lru_cache(maxsize=256)
@@ -154,7 +161,7 @@ class ObsContext:
         if key not in self._ref_cache:
             ref = self._reference()
             if hasattr(ref, "body_poses"):
-                self._ref_cache[key] = ref.body_poses(bodies, self._times(offsets))
+                self._ref_cache[key] = cast(_BodyPosesReference, ref).body_poses(bodies, self._times(offsets))
             else:
                 poses = [self.ref_body_pose(b, offsets) for b in bodies]
                 self._ref_cache[key] = (np.stack([p for p, _ in poses], 1), np.stack([q for _, q in poses], 1))

@@ -27,8 +27,9 @@ from __future__ import annotations
 import copy
 import functools
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -60,7 +61,7 @@ HISTORY_ORDERS = ("oldest_first", "newest_first")
 @dataclass
 class HistoryGroup:
     length: int
-    terms: list[TermSpec | ReferenceGroup]  # the items of one record
+    terms: Sequence[TermSpec | ReferenceGroup]  # the items of one record
     name: str = "history"
     layout: str = "step"
     include_current: bool = False
@@ -174,9 +175,14 @@ def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray)
     fn = TERMS[ts.term].fn
     params = dict(ts.params)
     comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
-    scale = None if np.ndim(ts.scale) == 0 and float(ts.scale) == 1.0 else np.asarray(ts.scale, dtype=np.float64)
+    scale = (
+        None
+        if np.ndim(ts.scale) == 0 and float(cast(float, ts.scale)) == 1.0
+        else np.asarray(ts.scale, dtype=np.float64)
+    )
     # float64 bounds: a float32 term (last_action) is clipped as the float64 value the spec defines
     lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
+    hi = cast(np.float64, hi)  # read only where lo is set, and then it is too
     shape = dst.shape
     if offsets is not None:
         params["offsets"] = offsets
@@ -212,8 +218,13 @@ def _term_value(ts: TermSpec, offsets: tuple[int, ...] | None) -> Callable[[ObsC
     fn = TERMS[ts.term].fn
     params = dict(ts.params)
     comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
-    scale = None if np.ndim(ts.scale) == 0 and float(ts.scale) == 1.0 else np.asarray(ts.scale, dtype=np.float64)
+    scale = (
+        None
+        if np.ndim(ts.scale) == 0 and float(cast(float, ts.scale)) == 1.0
+        else np.asarray(ts.scale, dtype=np.float64)
+    )
     lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
+    hi = cast(np.float64, hi)  # read only where lo is set, and then it is too
     if offsets is not None:
         params["offsets"] = offsets
     if comps is None and lo is None and scale is None:
@@ -368,13 +379,12 @@ class ObsBuilder:
         # per term.
         self._values = None
         if all(isinstance(it, TermSpec) for it in spec.items) and len(self._writers) == len(spec.items):
-            keys = [_term_key(it, None) for it in spec.items]
+            plain = cast("list[TermSpec]", spec.items)  # every item a TermSpec, as just checked
+            keys = [_term_key(it, None) for it in plain]
             if None not in keys and len(set(keys)) == len(keys):
-                self._values = [
-                    _term_value(it, (0,) if TERMS[it.term].kind == "reference" else None) for it in spec.items
-                ]
+                self._values = [_term_value(it, (0,) if TERMS[it.term].kind == "reference" else None) for it in plain]
 
-    def _columns(self, items: list[TermSpec | ReferenceGroup]) -> list[tuple[int, int]]:
+    def _columns(self, items: Sequence[TermSpec | ReferenceGroup]) -> list[tuple[int, int]]:
         """Where each item of a group sits within one record."""
         cols, a = [], 0
         for it in items:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -47,7 +48,7 @@ class Term:
 TERMS: dict[str, Term] = {}
 
 
-def _size_fn(dim) -> SizeFn:
+def _size_fn(dim: int | Callable[..., int]) -> SizeFn:
     if not callable(dim):
         return lambda j, a, p, d=int(dim): d
     if len(inspect.signature(dim).parameters) == 2:
@@ -200,7 +201,8 @@ def key_body_pos_local(ctx: ObsContext) -> np.ndarray:
 
 @term("robot", 2, "feet in contact, 1 or 0 (left, right): ankle-roll origin below `height` (0.06 m) (privileged)")
 def feet_contact(ctx: ObsContext, height: float = 0.06) -> np.ndarray:
-    z = ctx.key_body_pos[[2, 3], 2]  # key bodies 2 and 3 are the ankle-roll links (the feet)
+    # key bodies (always set by the loop) 2 and 3 are the ankle-roll links (the feet)
+    z = cast(np.ndarray, ctx.key_body_pos)[[2, 3], 2]
     return (z < height).astype(np.float64)
 
 

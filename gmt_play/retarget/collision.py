@@ -131,7 +131,9 @@ def _bodies_geoms(model: mujoco.MjModel, bodies: tuple[str, ...]) -> list[int]:
     return [int(g) for g in np.flatnonzero((model.geom_group == 3) & np.isin(model.geom_bodyid, ids))]
 
 
-def can_collide(model: mujoco.MjModel, g1: int, g2: int, excluded: set[int] | None = None) -> bool:
+def can_collide(
+    model: mujoco.MjModel, g1: int | np.integer, g2: int | np.integer, excluded: set[int] | None = None
+) -> bool:
     """mujoco's contact filter for a geom pair: not the same body, not parent and child,
     contype / conaffinity compatible, not in the model's excluded pairs (`excluded`: their
     signatures, when the caller has them already)."""

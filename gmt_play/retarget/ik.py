@@ -242,7 +242,7 @@ class ContactBounds:
     floor in `FrameIK`, pairs no group names) are dropped.
     """
 
-    def __init__(self, model: mujoco.MjModel, cfg: IKConfig, floor_free: Sequence[int] = ()):
+    def __init__(self, model: mujoco.MjModel, cfg: IKConfig, floor_free: Sequence[int] | np.ndarray = ()):
         self.model = model
         self.gain = cfg.collision_gain
         self.margin = np.full((model.ngeom, model.ngeom), np.nan)

@@ -41,6 +41,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
+from typing import cast
 
 import mujoco
 import numpy as np
@@ -152,7 +153,7 @@ def validate_human(human: HumanMotion) -> None:
             raise ValueError(f"HumanMotion.canonical[{role!r}]: joint index {index!r} is not in 0..{joints - 1}")
     roles = present_roles(human)
     mapped = pos[:, [human.canonical[r] for r in roles]]
-    bad = ~np.isfinite(mapped).all(axis=2)  # (T, K)
+    bad = cast(np.ndarray, ~np.isfinite(mapped).all(axis=2))  # (T, K)
     if bad.any():
         frames_bad = np.flatnonzero(bad.any(axis=1))
         roles_bad = [roles[k] for k in np.flatnonzero(bad.any(axis=0))]
@@ -258,7 +259,7 @@ def scale_to_robot(human: HumanMotion, robot: Robot) -> Scaled:
 
     bones = []
     for role in roles[1:]:
-        k, p = index[role], index[role_parent(role, roles)]
+        k, p = index[role], index[cast(str, role_parent(role, roles))]  # only the root has no parent
         v = pos[:, k] - pos[:, p]
         v_robot = rob[k] - rob[p]
         name = f"{roles[p]}->{role}"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from gmt_play.server.live_reference import LiveReference
 from gmt_play.server.run_log import RunInfo, RunLog, StepMetrics, planned_steps
 from gmt_play.sim.loop import Simulator, StepRecord
 from gmt_play.sim.options import SimOptions
+
+if TYPE_CHECKING:
+    from gmt_play.policy.load import LoadedPolicy
+    from gmt_play.server.catalog import PolicyEntry
 
 DEFAULT_OFFSET_M = 1.0  # B stands this far to the side of A in the view (both shown)
 MAX_OFFSET_M = 5.0
@@ -48,13 +53,15 @@ class Side:
 class Contender:
     """B: its policy (loaded, guarded), robot, reference, simulation and run."""
 
-    entry: object  # PolicyEntry
-    loaded: object  # LoadedPolicy
+    entry: PolicyEntry
+    loaded: LoadedPolicy
     robot: Robot
     side: Side = field(default_factory=Side)
-    reference: LiveReference | None = None
-    sim: Simulator | None = None
-    run: RunLog | None = None
+    # None until attach() and start_run(): a session keeps only a contender it has attached and
+    # started, so everything past construction reads them set.
+    reference: LiveReference = cast("LiveReference", None)
+    sim: Simulator = cast("Simulator", None)
+    run: RunLog = cast("RunLog", None)
     records: collections.deque = field(default_factory=lambda: collections.deque(maxlen=HISTORY_STEPS))
     steps: int = 0  # simulated steps of B since the comparison began
 

@@ -14,7 +14,7 @@ import json
 import math
 import time
 from contextlib import asynccontextmanager
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal, cast
 
 from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile, WebSocket, WebSocketDisconnect
 from fastapi.encoders import jsonable_encoder
@@ -32,6 +32,11 @@ from gmt_play.server.guards import BodyLimit, HostCheck
 from gmt_play.server.jobs import JobBoard
 from gmt_play.server.manager import SessionLimitError, SessionManager
 from gmt_play.server.session import SessionFailed, json_safe, route_mujoco_warnings
+
+if TYPE_CHECKING:
+    from websockets.typing import Subprotocol
+
+    from gmt_play.server.catalog import PolicyEntry
 
 CHUNK = 1 << 20
 FORM_ROOM = 256 * 1024  # what a request may carry beyond the upload limit: form fields, a config, part headers
@@ -97,7 +102,8 @@ class Control(BaseModel):
                 raise ValueError(f"{self.action} needs {name!r}")
         if self.action == "ab_view" and self.offset is None and self.show is None:
             raise ValueError("ab_view needs 'offset' or 'show'")
-        if self.action == "speed" and (isinstance(self.value, bool) or not 0.1 <= self.value <= 2.0):
+        # speed needs a value (checked above)
+        if self.action == "speed" and (isinstance(self.value, bool) or not 0.1 <= cast(float, self.value) <= 2.0):
             raise ValueError(f"speed: value must be a number from 0.1 to 2, got {self.value!r}")
         if self.action in ("loop", "auto_reset") and not isinstance(self.value, bool):
             raise ValueError(f"{self.action}: value must be true or false, got {self.value!r}")
@@ -201,7 +207,7 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     @app.get("/api/policies")
     def policies(session: str | None = None):
         return {"policies": [listed(p) for p in catalog.list_policies(session)],
-                "default": None if catalog.default_policy() is None else catalog.default_policy().id,
+                "default": None if catalog.default_policy() is None else cast("PolicyEntry", catalog.default_policy()).id,
                 "message": None if catalog.default_policy() else
                 "No trained policy is installed yet: motions play kinematically. Upload a policy to simulate."}  # fmt: skip
 
@@ -291,7 +297,7 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
             raise HTTPException(400, "no motions available: start serve with --motions DIR")
         policy_id = None if body.policy_id == "none" else body.policy_id
         if body.policy_id is None and catalog.default_policy() is not None:
-            policy_id = catalog.default_policy().id
+            policy_id = cast("PolicyEntry", catalog.default_policy()).id
         try:
             s = await asyncio.to_thread(manager.create, motion_id, policy_id)
         except (SessionLimitError, TimeoutError) as err:  # all in use, or a session process that did not start
@@ -442,7 +448,7 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
             await ws.close(code=1008)
             return
         protocols = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=protocols or None,
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=cast("list[Subprotocol]", protocols) or None,
                                       max_size=None, compression=None) as upstream:  # fmt: skip
             await ws.accept(subprotocol=upstream.subprotocol)
 

@@ -16,6 +16,7 @@ import hashlib
 import json
 import re
 import shutil
+import sys
 import threading
 import uuid
 import xml.etree.ElementTree as ET
@@ -26,9 +27,9 @@ from pathlib import Path
 
 from gmt_play.motion.motion import Motion
 
-try:  # Python 3.11+
+if sys.version_info >= (3, 11):
     import tomllib
-except ImportError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 MOTION_EXTS = {".npz", ".pkl", ".csv", ".npy", ".bvh"}

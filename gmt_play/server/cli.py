@@ -50,12 +50,13 @@ def _serve(args: argparse.Namespace) -> int:
     if cfg.public and not cfg.no_auth:
         cfg.token = args.token or secrets.token_urlsafe(24)
     _scratch_in(cfg.data_dir)
-    app = create_app(cfg)
+    api = create_app(cfg)
+    app = api
     if cfg.token:
         from gmt_play.server.auth import TokenAuth
 
-        app = TokenAuth(app, cfg.token)
-    state = (app.app if cfg.token else app).state
+        app = TokenAuth(api, cfg.token)
+    state = api.state
     catalog = state.catalog
     n_pol = len(catalog.list_policies(None))
     url = f"http://{'127.0.0.1' if cfg.host in ('0.0.0.0', '::') else cfg.host}:{cfg.port}/"

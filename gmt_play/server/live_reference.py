@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field, replace
+from typing import cast
 
 import mujoco
 import numpy as np
@@ -162,7 +163,7 @@ class LiveReference:
         w = np.clip(local / seg.blend, 0.0, 1.0)
         w = w * w * (3 - 2 * w)  # smoothstep: no velocity jump at either end
         a = w[..., None]
-        f = seg.from_state
+        f = cast(MotionState, seg.from_state)  # a blending segment has one
         rq = quat.slerp(np.broadcast_to(f.root_quat_wxyz[0], st.root_quat_wxyz.shape), st.root_quat_wxyz, w)
         return replace(
             st,

@@ -12,6 +12,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from typing import cast
 
 from gmt_play.server.session import PlaygroundSession
 from gmt_play.server.worker import GRACE_S, RemoteSession
@@ -52,8 +53,10 @@ class SessionManager:
             self._starting += 1  # holds the slot during the (slow) start: two requests cannot both take it
         try:
             if self.processes:
-                s = RemoteSession(self.catalog, uuid.uuid4().hex, motion_id, policy_id, self.view_port,
-                                  self.direct_view, upload_limit=self.upload_limit, grace_s=self.grace_s)  # fmt: skip
+                # a PlaygroundSession run in a process of its own, behind the same API
+                remote = RemoteSession(self.catalog, uuid.uuid4().hex, motion_id, policy_id, self.view_port,
+                                       self.direct_view, upload_limit=self.upload_limit, grace_s=self.grace_s)  # fmt: skip
+                s = cast(PlaygroundSession, remote)
             else:
                 s = PlaygroundSession(self.catalog, motion_id, policy_id, view_port=self.view_port,
                                       direct_view=self.direct_view, upload_limit=self.upload_limit)  # fmt: skip

@@ -20,6 +20,7 @@ import math
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -170,7 +171,7 @@ class RunLog:
             self._contacts += int(m.foot_contact.sum())
             if self._gate_sum is not None and m.gating is not None:
                 self._gate_sum += m.gating
-                self._gate_top[int(np.argmax(m.gating))] += 1
+                cast(np.ndarray, self._gate_top)[int(np.argmax(m.gating))] += 1  # set with _gate_sum
             row = self._store(step, motion_time, clip_time, m)
             if fall is not None:
                 if self._tracked is None:
@@ -232,7 +233,7 @@ class RunLog:
             }
             if self._gate_sum is not None:
                 out["gating_mean"] = [_finite(g / n) for g in self._gate_sum]
-                out["gating_top_share"] = [float(c / n) for c in self._gate_top]
+                out["gating_top_share"] = [float(c / n) for c in cast(np.ndarray, self._gate_top)]
             return out
 
     # -- exports -------------------------------------------------------------------------------------
@@ -259,7 +260,7 @@ class RunLog:
         """One formatted row per stored step; `text` quotes a string cell, `null` is an empty one."""
         fmt = ",".join(["%d", "%s", *[_NUM_FORMAT] * (t.data.shape[1] - 2), "%s"])
         names = [text(m) for m in t.motions] or [null]
-        finite = np.isfinite(t.data).all(axis=1)
+        finite = cast(np.ndarray, np.isfinite(t.data).all(axis=1))  # (n,): one per row
         for i, values in enumerate(t.data.tolist()):
             fall = text(t.falls[i]) if i in t.falls else null
             if finite[i]:

@@ -8,6 +8,8 @@ two is shown alone."""
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import mujoco
 import numpy as np
 import viser
@@ -64,7 +66,7 @@ class BodyDrawing:
             mixed = (1.0 - TINT_SHARE) * own + TINT_SHARE * np.asarray(tint or A_TINT, dtype=np.float64)
             return np.clip(np.round(mixed), 0, 255).astype(np.uint8)
 
-        style = dict(opacity=opacity, cast_shadow=opacity is None, receive_shadow=False, lod="off")
+        style: dict[str, Any] = dict(opacity=opacity, cast_shadow=opacity is None, receive_shadow=False, lod="off")
         self.handles: list = []
         self._sph_h = self._cyl_h = None
         sph_geoms = sphs + caps + caps
@@ -85,7 +87,7 @@ class BodyDrawing:
                 batched_colors=colors(cyls), **style,
             )  # fmt: skip
             self.handles.append(self._cyl_h)
-        self._other: list[tuple[int, object]] = []
+        self._other: list[tuple[int, viser.BatchedMeshHandle]] = []
         by_body: dict[int, list[int]] = {}
         for g in other:
             by_body.setdefault(int(m.geom_bodyid[g]), []).append(g)
@@ -93,7 +95,7 @@ class BodyDrawing:
             mesh = merge_geoms(m, geoms)
             h = server.scene.add_batched_meshes_simple(
                 f"{path}/{m.body(b).name}", mesh.vertices, mesh.faces, batched_wxyzs=np.array([[1.0, 0, 0, 0]]),
-                batched_positions=np.zeros((1, 3)), batched_colors=colors(geoms[:1])[:1] if color is None else color,
+                batched_positions=np.zeros((1, 3)), batched_colors=cast(np.ndarray, colors(geoms[:1]))[:1] if color is None else color,
                 **style,
             )  # fmt: skip
             self._other.append((b, h))
@@ -117,7 +119,7 @@ class BodyDrawing:
         xpos = d.geom_xpos if shift is None else d.geom_xpos + shift
         xmat = d.geom_xmat.reshape(-1, 3, 3)
         if self._cyl_h is not None:
-            q = np.empty((len(self._cyl), 4))
+            q: np.ndarray = np.empty((len(self._cyl), 4))
             for i, g in enumerate(self._cyl):
                 mujoco.mju_mat2Quat(q[i], d.geom_xmat[g])
             self._cyl_h.batched_positions = xpos[self._cyl]
@@ -151,7 +153,7 @@ class _ABDrawing:
         self.b = BodyDrawing(server, robot_b.model, "/fixed_bodies/ab/b", tint=B_TINT)
         self.ghost_b = BodyDrawing(server, robot_b.model, "/fixed_bodies/ab/ghost_b", color=GHOST_COLOR,
                                    opacity=GHOST_OPACITY)  # fmt: skip
-        label = dict(font_size_mode="screen", anchor="bottom-center", depth_test=False)
+        label: dict[str, Any] = dict(font_size_mode="screen", anchor="bottom-center", depth_test=False)
         self.label_a = server.scene.add_label("/fixed_bodies/ab/label_a", label_a, **label)
         self.label_b = server.scene.add_label("/fixed_bodies/ab/label_b", label_b, **label)
         self.pelvis_a, self.pelvis_b = robot_a.model.body("pelvis").id, robot_b.model.body("pelvis").id

@@ -23,6 +23,7 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -36,6 +37,10 @@ from gmt_play.server.run_log import RunInfo, RunLog, StepMetrics, planned_steps,
 from gmt_play.server.scene import SessionScene
 from gmt_play.sim.loop import Episode, Simulator, StepRecord, build_robot
 from gmt_play.sim.options import SimOptions
+
+if TYPE_CHECKING:
+    from gmt_play.policy.base import Policy
+    from gmt_play.robot.robot import Robot
 
 HISTORY_STEPS = 3000  # 60 s at 50 Hz: what the CSV / rerun downloads hold
 MESSAGE_BACKLOG = 500  # stream messages kept for clients that fall behind (then they skip ahead)
@@ -106,7 +111,7 @@ def route_mujoco_warnings() -> None:
     mujoco.set_mju_user_warning(warn)
 
 
-def json_safe(value):
+def json_safe(value: Any) -> Any:
     """`value` with every NaN or infinity as None: JSON has no such numbers, and one of them in a
     state would make every later state request fail."""
     if isinstance(value, float):
@@ -161,7 +166,8 @@ class PlaygroundSession:
         self._closed = False
         self.sim: Simulator | None = None
         self.policy_entry = None
-        self.scene: SessionScene | None = None
+        # None only until _setup below makes the view, which is before anything else reads it
+        self.scene: SessionScene = cast("SessionScene", None)
         self._last_draw = 0.0
         self.view_port, self.direct_view = view_port, direct_view
         self.on_message = on_message  # called with (seq, json text) for every published message
@@ -190,7 +196,7 @@ class PlaygroundSession:
             loaded = load_policy(policy_entry.path, config=policy_entry.config)
             if loaded.kind == "mjlab":
                 raise ValueError(unrunnable_reason(loaded.kind))
-            loaded.policy = _GuardedPolicy(loaded.policy)
+            loaded.policy = cast("Policy", _GuardedPolicy(loaded.policy))  # a Policy: it passes the rest through
             robot = build_robot(loaded)
         else:
             robot = load_robot("g1_23dof")
@@ -409,7 +415,7 @@ class PlaygroundSession:
             robot = build_robot(loaded)
         except Exception as err:
             raise ValueError(hide_paths(f"A/B: policy {entry.name!r} could not be loaded: {_short(err)}")) from None
-        loaded.policy = _GuardedPolicy(loaded.policy)
+        loaded.policy = cast("Policy", _GuardedPolicy(loaded.policy))  # a Policy: it passes the rest through
         return Contender(entry, loaded, robot)
 
     def _lockstep_problem(self, c: Contender) -> str | None:
@@ -423,7 +429,8 @@ class PlaygroundSession:
 
     def _ab_labels(self) -> tuple[str, str]:
         a = self.policy_entry.name if self.policy_entry is not None else "kinematic"
-        return f"A · {a}", f"B · {self.ab.entry.name}"
+        ab = cast(Contender, self.ab)  # called in A/B mode only
+        return f"A · {a}", f"B · {ab.entry.name}"
 
     def _ab_on(self, c: Contender) -> None:
         """Start comparing A with `c` as B: a new run of both from the start of the current clip."""
@@ -451,11 +458,12 @@ class PlaygroundSession:
 
     def _reattach_b(self) -> None:
         """After A's policy switch: B on A's new reference, or A/B off when B cannot follow."""
-        why = self._lockstep_problem(self.ab)
+        ab = cast(Contender, self.ab)  # called in A/B mode only
+        why = self._lockstep_problem(ab)
         if why is None:
             try:
-                self.ab.attach(self.reference)
-                self.scene.set_ab(self.ab.robot, *self._ab_labels())
+                ab.attach(self.reference)
+                self.scene.set_ab(ab.robot, *self._ab_labels())
                 return
             except Exception as err:
                 why = hide_paths(_short(err))
@@ -471,7 +479,7 @@ class PlaygroundSession:
 
     def _step_b(self, step_no: int) -> StepMetrics | None:
         """B's step; an exception stops B alone (failed, with the reason) and A goes on."""
-        ab = self.ab
+        ab = cast(Contender, self.ab)  # called in A/B mode only
         try:
             rec = ab.sim.step()
             fall = ab.sim.check(rec)
@@ -487,7 +495,7 @@ class PlaygroundSession:
 
     def _settle(self) -> None:
         """The session's status in A/B mode: running while either side runs, then why both stopped."""
-        sides = (("A", self.side_a), ("B", self.ab.side))
+        sides = (("A", self.side_a), ("B", cast(Contender, self.ab).side))  # called in A/B mode only
         if any(s.running for _, s in sides):
             return
         failed = [f"{name}: {s.reason}" for name, s in sides if s.status == "failed"]
@@ -530,10 +538,10 @@ class PlaygroundSession:
     def _clip_duration(self) -> float:
         return float(self.reference.lib.durations[self.reference.segment.clip])
 
-    def _robot_state(self, sim: Simulator | None = None, robot=None) -> MotionState:
+    def _robot_state(self, sim: Simulator | None = None, robot: Robot | None = None) -> MotionState:
         """A robot's current pose as a one-frame MotionState (for blends on motion switches): A's
         unless `sim` and `robot` are given."""
-        sim, robot = (self.sim, self.robot) if sim is None else (sim, robot)
+        sim, robot = (self.sim, self.robot) if sim is None else (sim, cast("Robot", robot))
         if sim is None:
             return self.reference.state(np.array([self.motion_time]))
         d = sim.data
@@ -641,9 +649,9 @@ class PlaygroundSession:
             self._reset(0.0, new_run=False)
             self.playing = True
 
-    def _ghost_qpos(self, reference: LiveReference | None = None, robot=None) -> np.ndarray:
+    def _ghost_qpos(self, reference: LiveReference | None = None, robot: Robot | None = None) -> np.ndarray:
         """The reference pose now as a full qpos: A's, or that of `reference` on `robot`."""
-        reference, robot = (self.reference, self.robot) if reference is None else (reference, robot)
+        reference, robot = (self.reference, self.robot) if reference is None else (reference, cast("Robot", robot))
         s = reference.state(np.array([self.motion_time]))
         q = np.zeros(robot.model.nq)
         q[:3], q[3:7] = s.root_pos[0], quat.normalize(s.root_quat_wxyz[0])

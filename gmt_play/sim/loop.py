@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
+from typing import cast
 
 import mujoco
 import numpy as np
@@ -97,7 +98,7 @@ def build_robot(loaded: LoadedPolicy, robot_xml: str | None = None) -> Robot:
 
 
 class Simulator:
-    """One robot, one policy, one reference. `reset()` then `step()` until it returns None."""
+    """One robot, one policy, one reference. `reset()` then `step()` until `check()` gives a reason."""
 
     def __init__(self, loaded: LoadedPolicy, reference: Reference, robot: Robot, options: SimOptions | None = None):
         self.loaded, self.reference, self.robot = loaded, reference, robot
@@ -314,14 +315,15 @@ class Simulator:
             ahead = self._ahead = (self.reference, k, k + QUERY_AHEAD, state)
         return ahead[3], (k - ahead[1]) * len(self._union)
 
-    def step(self, override_target=None) -> StepRecord | None:
-        """Advance one policy step; returns the record, or None when the episode has ended."""
+    def step(self, override_target=None) -> StepRecord:
+        """Advance one policy step; returns its record (`check` says whether the episode ends)."""
         m, d = self.model, self.data
         qpos, qvel = self._qpos.copy(), self._qvel.copy()
         ctx = self._context(qpos, qvel)
         obs = self.builder.build(ctx)
         policy_input = obs if self.normalizer is None else self.normalizer(obs)
-        out = self.loaded.policy(policy_input, time_step=int(round(ctx.motion_time / self.control_dt)))
+        # _context sets motion_time (and key_body_pos): never None here
+        out = self.loaded.policy(policy_input, time_step=int(round(cast(float, ctx.motion_time) / self.control_dt)))
         self.builder.commit()
         action = np.asarray(out.actions, dtype=np.float32)
         self.last_action = action
@@ -376,7 +378,7 @@ class Simulator:
         q, cols = ref.joint_pos[0], self._ref_record_cols
         return StepRecord(
             time=(self.step_count - 1) * self.control_dt,
-            motion_time=ctx.motion_time,
+            motion_time=cast(float, ctx.motion_time),
             qpos=qpos,
             qvel=qvel,
             imu_quat=ctx.imu_quat,
@@ -392,7 +394,7 @@ class Simulator:
             # z of the reference angular velocity in its heading frame: a yaw-only rotation leaves z as it is
             ref_yaw_rate=float(ref.root_ang_vel[0, 2]),
             ref_key_body=ref.key_body_pos[0].astype(np.float64),
-            key_body=ctx.key_body_pos,
+            key_body=cast(np.ndarray, ctx.key_body_pos),
             root_lin_vel=ctx.root_lin_vel,
             yaw_rate=_world_yaw_rate(self._qpos[3:7], self._qvel[3:6]),
             torque=torque,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,7 @@ def episode_summary(ep: Episode, sim: Simulator) -> dict:
         ep.stack("torque"), sim.tau_max, ep.stack("qpos")[:, sim.qadr], sim.jrange,
         ep.stack("foot_speed"), ep.stack("foot_contact"),
     )  # fmt: skip
-    out = summarize(errs)
+    out: dict[str, Any] = summarize(errs)  # the metric means, then other kinds of value
     out.update(
         success=0.0 if ep.failed else 1.0,
         completion=ep.completion,

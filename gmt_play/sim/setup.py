@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 from gmt_play.obs.context import Reference
 from gmt_play.policy.load import LoadedPolicy, load_policy
@@ -10,6 +11,9 @@ from gmt_play.robot.robot import Robot
 from gmt_play.sim.loop import Simulator, build_robot
 from gmt_play.sim.options import SimOptions
 from gmt_play.sim.reference import LibReference, bake_reference
+
+if TYPE_CHECKING:
+    from gmt_play.policy.onnx_policy import OnnxPolicy
 
 
 @dataclass
@@ -27,7 +31,10 @@ def reference_for(loaded: LoadedPolicy, robot: Robot, motion_path: str | None, f
             raise ValueError(
                 f"{loaded.policy.path}: mjlab tracking policies carry their own motion and track only it; drop --motion"
             )
-        ref = bake_reference(loaded.policy, robot, loaded.config.control_dt, loaded.config.extra["body_names"])
+        # an mjlab policy is an ONNX one
+        ref = bake_reference(
+            cast("OnnxPolicy", loaded.policy), robot, loaded.config.control_dt, loaded.config.extra["body_names"]
+        )
         return ref, "baked motion"
     if motion is None:
         if motion_path is None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,9 +47,9 @@ def _read_mapping_file(path: Path) -> dict:
         except json.JSONDecodeError as err:
             raise MotionFormatError(path, None, f"invalid JSON ({err})") from None
     try:
-        try:  # Python 3.11+
+        if sys.version_info >= (3, 11):
             import tomllib
-        except ImportError:  # pragma: no cover - Python 3.10
+        else:  # pragma: no cover - Python 3.10
             import tomli as tomllib
     except ImportError:  # Python 3.10
         raise MotionFormatError(
