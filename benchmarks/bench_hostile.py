@@ -10,7 +10,7 @@ resident set during the request over the level before it). The baseline, measure
 is a valid upload of the same size as the zip bomb and a small one.
 
 Then (unless --no-faults) four simulated sessions, one of them faulted in turn (its policy raises,
-its process is SIGKILLed, SIGSTOPped): the other three's real-time factor in a window before and
+its process is killed, or frozen as a hung worker is): the other three's real-time factor in a window before and
 during each fault. The tests (tests/test_fuzz_faults.py) assert the goals; this prints the numbers.
 """
 

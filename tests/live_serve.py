@@ -529,7 +529,7 @@ def _fault_kill(server: Serve, observers: list[str], moe_id: str, window: float)
 
 
 def _fault_stop(server: Serve, observers: list[str], moe_id: str, window: float) -> dict:
-    """SIGSTOP: answers nothing; 503 after the grace period, the process is stopped, the slot freed.
+    """A frozen process (a hung worker): answers nothing; 503 after the grace period, then killed, the slot freed.
     Both windows are `window` long and hold the grace period."""
     sid, pid = _new_pid_session(server, moe_id)
     _keep_running(server, sid)
