@@ -134,3 +134,25 @@ def test_torchscript_policy_without_torch_names_the_file_and_the_extra(tmp_path)
     # The refusal is the check's own blocker: torch was asked for exactly where the policy needs it.
     assert {a["module"] for a in result["torch_attempts"]} == {"torch"}
     assert all("torchscript_policy.py" in a["stack"] for a in result["torch_attempts"])
+
+
+def test_gmt_train_without_torch_says_which_extra_to_install(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(f'name = "tiny"\nout_dir = {str(tmp_path / "runs")!r}\n')
+    result = run_without_torch(
+        f"""
+        import contextlib, io
+        from gmt_train.cli import main
+
+        RESULT = {{}}
+        err_out = io.StringIO()
+        with contextlib.redirect_stderr(err_out):
+            RESULT["rc"] = main(["teacher", "--config", {str(config)!r}, "--iterations", "1"])
+        RESULT["stderr"] = err_out.getvalue()
+        """
+    )
+    assert result["rc"] == 2
+    assert "`gmt-train teacher` needs torch" in result["stderr"]
+    assert "pip install -e '.[train]'" in result["stderr"]
+    assert "Traceback" not in result["stderr"]
+    assert not (tmp_path / "runs").exists()  # nothing written before the refusal

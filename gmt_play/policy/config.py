@@ -7,16 +7,18 @@ config file (TOML or JSON) or from a built-in name (`gmt`, `mjlab`). See docs/po
 from __future__ import annotations
 
 import json
+import re
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from gmt_play.policy.control import check_config
 from gmt_play.robot.presets import get_preset
 
 
@@ -163,3 +165,148 @@ def config_from_metadata(meta: dict[str, str], source: str) -> PolicyConfig | No
         }
         return cfg
     return None
+
+
+# --- validation: joint orders and per-joint values, each error naming its field ---------------------
+
+CONTROL_MODES = ("position", "torque")
+PER_JOINT = ("default_pos", "kp", "kd", "torque_limit", "action_scale")
+NORMALIZER_KEYS = {"mean", "std", "var", "eps", "clip", "file"}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _robot_joints(variant: str) -> tuple[str, ...] | None:
+    from gmt_play.robot.mjcf import VARIANTS
+
+    return VARIANTS.get(variant)
+
+
+def per_joint(value, names: list[str], field: str, source: str, default=None) -> list:
+    """One value per joint from a number, a list in `names` order, or a table {name or regex: value}
+    (Isaac Lab's style: each joint must match exactly one key, by name or as a full regex match)."""
+    n = len(names)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return [float(value)] * n
+    if isinstance(value, dict):
+
+        def match(key: str, name: str) -> bool:
+            try:
+                return key == name or re.fullmatch(key, name) is not None
+            except re.error as err:
+                raise ConfigError(f"{source}: field '{field}': {key!r} is not a valid pattern: {err}") from None
+
+        out = []
+        for name in names:
+            hits = [k for k in value if match(k, name)]
+            if not hits and default is None:
+                raise ConfigError(f"{source}: field '{field}': no entry matches joint {name!r}")
+            if len(hits) > 1:  # as Isaac Lab: one key per joint, no precedence rules to remember
+                raise ConfigError(f"{source}: field '{field}': joint {name!r} matches both {hits[0]!r} and {hits[1]!r}")
+            out.append(value[hits[0]] if hits else default)
+        unused = [k for k in value if not any(match(k, m) for m in names)]
+        if unused:
+            raise ConfigError(f"{source}: field '{field}': {unused[0]!r} matches none of joint_names")
+        return out
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{source}: field '{field}': expected a number, a list or a table, got {value!r}")
+    if len(value) != n:
+        raise ConfigError(f"{source}: field '{field}': expected {n} values (one per joint), got {len(value)}")
+    return list(value)
+
+
+def _numbers(values: list, field: str, source: str) -> list[float]:
+    bad = [v for v in values if isinstance(v, bool) or not isinstance(v, (int, float))]
+    if bad:
+        raise ConfigError(f"{source}: field '{field}': expected numbers, got {bad[0]!r}")
+    return [float(v) for v in values]
+
+
+def bounds(value, field: str, source: str) -> tuple[float, float]:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if value <= 0:
+            raise ConfigError(f"{source}: field '{field}': a symmetric bound must be > 0, got {value}")
+        return -float(value), float(value)
+    if isinstance(value, (list, tuple)) and len(value) == 2 and all(isinstance(v, (int, float)) for v in value):
+        lo, hi = float(value[0]), float(value[1])
+        if lo <= hi:
+            return lo, hi
+    raise ConfigError(f"{source}: field '{field}': expected a number b (for ±b) or [lo, hi], got {value!r}")
+
+
+def _order(field: str, names, cfg: PolicyConfig, robot: tuple[str, ...] | None, source: str) -> None:
+    if not isinstance(names, (list, tuple)) or not all(isinstance(n, str) for n in names):
+        raise ConfigError(f"{source}: {field}: expected a list of joint names")
+    for n in names:
+        if robot is not None and n not in robot:
+            raise ConfigError(f"{source}: {field}: {n!r} is not a joint of the robot ({cfg.robot_variant})")
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise ConfigError(f"{source}: {field}: {n!r} is listed twice")
+        seen.add(n)
+    if field != "joint_names" and seen != set(cfg.joint_names):
+        missing = [n for n in cfg.joint_names if n not in seen]
+        extra = [n for n in names if n not in cfg.joint_names]
+        raise ConfigError(
+            f"{source}: {field}: must order exactly the joints of joint_names"
+            + (f"; missing {missing}" if missing else "")
+            + (f"; not in joint_names {extra}" if extra else "")
+        )
+
+
+def check_config(cfg: PolicyConfig, source: str) -> None:
+    """Validate the joint-related fields and expand per-joint values to lists, naming the field."""
+    robot = _robot_joints(cfg.robot_variant)
+    if robot is None:
+        from gmt_play.robot.mjcf import VARIANTS
+
+        raise ConfigError(f"{source}: field 'robot_variant': {cfg.robot_variant!r}; expected one of {sorted(VARIANTS)}")
+    for key in ("joint_names", "action_joint_names", "obs_joint_names"):
+        names = getattr(cfg, key)
+        if names is not None:
+            _order(key, names, cfg, robot, source)
+    names = list(cfg.joint_names)
+    for key in PER_JOINT:
+        setattr(cfg, key, _numbers(per_joint(getattr(cfg, key), names, key, source), key, source))
+    if cfg.control not in CONTROL_MODES:
+        raise ConfigError(f"{source}: field 'control': {cfg.control!r}; expected one of {list(CONTROL_MODES)}")
+    if cfg.action_offset is not None and cfg.action_offset not in ("default", "zero"):
+        cfg.action_offset = _numbers(
+            per_joint(cfg.action_offset, names, "action_offset", source), "action_offset", source
+        )
+    if cfg.action_clip is not None:
+        bounds(cfg.action_clip, "action_clip", source)
+    if cfg.target_clip is not None:
+        pairs = per_joint(cfg.target_clip, names, "target_clip", source, default=[-np.inf, np.inf])
+        cfg.target_clip = [list(bounds(p, f"target_clip ({n})", source)) for p, n in zip(pairs, names)]
+    if cfg.obs_normalizer is not None:
+        _check_normalizer(cfg.obs_normalizer, source)
+    if cfg.control == "torque" and cfg.clip_target_to_range:
+        raise ConfigError(f"{source}: field 'clip_target_to_range': joint ranges bound position targets, "
+                          "not torques (control = 'torque')")  # fmt: skip
+
+
+def _check_normalizer(d, source: str) -> None:
+    where = f"{source}: field 'obs_normalizer'"
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a table (mean, std or var, eps, clip; or file)")
+    unknown = sorted(set(d) - NORMALIZER_KEYS)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(NORMALIZER_KEYS)}")
+    if "file" in d:
+        if "mean" in d or "std" in d or "var" in d:
+            raise ConfigError(f"{where}: give either 'file' or mean/std arrays, not both")
+    elif "mean" not in d or ("std" in d) == ("var" in d):
+        raise ConfigError(f"{where}: needs 'mean' and one of 'std' or 'var' (or 'file' = an .npz with them)")
+    else:
+        spread = "std" if "std" in d else "var"
+        if len(d["mean"]) != len(d[spread]):
+            raise ConfigError(f"{where}: mean has {len(d['mean'])} values, {spread} has {len(d[spread])}")
+    eps, clip = d.get("eps", 0.01), d.get("clip")
+    if not isinstance(eps, (int, float)) or eps < 0:
+        raise ConfigError(f"{where}: eps must be a number >= 0, got {eps!r}")
+    if clip is not None and (not isinstance(clip, (int, float)) or clip <= 0):
+        raise ConfigError(f"{where}: clip must be a number > 0, got {clip!r}")

@@ -7,6 +7,9 @@ import argparse
 import os
 import sys
 
+# Top-level modules of the `train` extra (pyproject.toml), which a runtime-only install lacks.
+TRAIN_EXTRA = frozenset({"torch", "tensorboard", "ray", "rsl_rl", "tensordict"})
+
 
 def build_parser() -> argparse.ArgumentParser:
     from gmt_train import (
@@ -48,6 +51,16 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError) as err:
         print(f"gmt-train: error: {err}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as err:
+        missing = (err.name or "").split(".")[0]
+        if missing not in TRAIN_EXTRA:
+            raise
+        print(
+            f"gmt-train: error: `gmt-train {args.command}` needs {missing}, which comes with the training extra: "
+            "pip install -e '.[train]' (from a clone) or pip install 'gmt-play[train]'",
+            file=sys.stderr,
+        )
         return 2
 
 
