@@ -36,9 +36,20 @@ def test_shipped_policy_runs_a_shipped_motion_without_falling(policy):
     np.testing.assert_allclose(gating.sum(axis=1), 1.0, atol=1e-5)
 
 
-def test_the_playground_defaults_to_the_shipped_policy(tmp_path):
+def test_the_playground_defaults_to_the_named_default_policy(tmp_path):
     from gmt_play.server.catalog import Catalog
+    from gmt_play.server.config import ServeConfig
 
-    catalog = Catalog(REPO / "policies", [REPO / "motions"], tmp_path)
+    name = ServeConfig().default_policy
+    shipped = REPO / "policies" / f"{name}.onnx"
+    assert shipped in POLICIES, f"policies/ has no {shipped.name}"
+    catalog = Catalog(REPO / "policies", [REPO / "motions"], tmp_path / "data", default_policy=name)
     default = catalog.default_policy()
-    assert default is not None and Path(default.path).name == POLICIES[0].name
+    assert default is not None and Path(default.path) == shipped
+    # The name wins over the folder's order (a policy sorted before it stays a choice, not the default).
+    folder = tmp_path / "policies"
+    folder.mkdir()
+    for stem in ("a_sorted_first", name):
+        (folder / f"{stem}.onnx").write_bytes(shipped.read_bytes())
+    assert Catalog(folder, [], tmp_path / "d1", default_policy=name).default_policy().name == name  # type: ignore[union-attr]
+    assert Catalog(folder, [], tmp_path / "d2").default_policy().name == "a_sorted_first"  # type: ignore[union-attr]

@@ -124,7 +124,8 @@ def create_app(config: ServeConfig, catalog: Catalog | None = None) -> FastAPI:
     route_mujoco_warnings()  # policies are loaded (and probed) here too
     catalog = catalog or Catalog(config.policies_dir, config.motions_dirs, config.data_dir, config.csv_fps,
                                  max_uploads=config.max_uploads_per_session,
-                                 max_upload_frames=config.max_upload_frames_per_session)  # fmt: skip
+                                 max_upload_frames=config.max_upload_frames_per_session,
+                                 default_policy=config.default_policy)  # fmt: skip
     # At start no session exists: a session-id folder under uploads is a crashed server's leftover.
     orphans = catalog.remove_orphaned_uploads()
     jobs = JobBoard()

@@ -299,12 +299,14 @@ def check_mjcf(path: Path, files: dict[str, Path], seen: set[Path] | None = None
 
 class Catalog:
     def __init__(self, policies_dir: Path, motions_dirs: list[Path], data_dir: Path, csv_fps: float | None = None,
-                 *, max_uploads: int = 20, max_upload_frames: int = 2_000_000):  # fmt: skip
+                 *, max_uploads: int = 20, max_upload_frames: int = 2_000_000,
+                 default_policy: str | None = None):  # fmt: skip
         self.policies_dir = Path(policies_dir)
         self.motions_dirs = [Path(p) for p in motions_dirs]
         self.data_dir = Path(data_dir)
         self.upload_dir = self.data_dir / "uploads"
         self.csv_fps = csv_fps
+        self.default_policy_name = default_policy
         self.max_uploads, self.max_upload_frames = int(max_uploads), int(max_upload_frames)
         self.motions: dict[str, MotionEntry] = {}
         self.policies: dict[str, PolicyEntry] = {}
@@ -460,8 +462,10 @@ class Catalog:
         return folder if inside and real.is_dir() else None
 
     def default_policy(self) -> PolicyEntry | None:
+        """The shipped policy named `default_policy` when there is one, else the first shipped one."""
         shipped = [p for p in self.policies.values() if p.source == "shipped"]
-        return shipped[0] if shipped else None
+        named = [p for p in shipped if p.name == self.default_policy_name]
+        return (named or shipped or [None])[0]
 
     # -- quota -----------------------------------------------------------------------------------
 

@@ -15,6 +15,8 @@ def register(sub) -> None:
     p.add_argument("--port", type=int, default=d.port)
     p.add_argument("--viser-port", type=int, default=d.viser_port, help="unused ports are picked for session views")
     p.add_argument("--policies", default=str(d.policies_dir), help="folder of trained policies")
+    p.add_argument("--default-policy", default=d.default_policy,
+                   help=f"name of the policy new sessions start with (default {d.default_policy}; else the first)")  # fmt: skip
     p.add_argument("--motions", action="append", default=None, help="motion folder or manifest (repeatable)")
     p.add_argument("--data-dir", default=str(d.data_dir), help="where uploads are stored")
     p.add_argument("--max-sessions", type=int, default=d.max_sessions)
@@ -42,6 +44,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     cfg = ServeConfig(
         host=args.host, port=args.port, viser_port=args.viser_port, policies_dir=Path(args.policies),
+        default_policy=args.default_policy,
         motions_dirs=[Path(m) for m in args.motions] if args.motions else ServeConfig().motions_dirs,
         data_dir=Path(args.data_dir), max_sessions=args.max_sessions, upload_limit_mb=args.upload_limit_mb,
         csv_fps=args.csv_fps, no_auth=args.no_auth, allowed_hosts=list(args.allowed_host),

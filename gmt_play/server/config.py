@@ -21,6 +21,8 @@ class ServeConfig:
     port: int = 8000
     viser_port: int = 8080  # first port tried for the sessions' viser servers (the rest follow)
     policies_dir: Path = REPO / "policies"
+    # The policy a new session starts with: this name when the policies folder has it, else its first.
+    default_policy: str = "gmt_g1_default"
     motions_dirs: list[Path] = field(default_factory=lambda: [REPO / "motions"])
     data_dir: Path = field(default_factory=default_data_dir)
     max_sessions: int = 4
