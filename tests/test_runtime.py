@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -314,3 +315,18 @@ def test_gmt_reference_model_runs_through_the_motor_path():
     assert not sim.position_mode
     ep = sim.run()
     assert len(ep.records) > 10 and np.all(np.isfinite(ep.stack("qpos")))
+
+
+def test_eval_takes_one_split_of_a_manifest(tmp_path):
+    from gmt_play.evaluation.cli import expand_motions
+
+    for name in ("a", "b", "c"):
+        write_native(walking_motion(seconds=1.0).copy(name=name), tmp_path / f"{name}.npz")
+    (tmp_path / "clips.toml").write_text(
+        '[[clips]]\npath = "a.npz"\n\n[[clips]]\npath = "b.npz"\nsplit = "holdout"\n\n'
+        '[[clips]]\npath = "c.npz"\nsplit = "train"\n'
+    )
+    names = lambda split: [Path(p).name for p in expand_motions([str(tmp_path / "clips.toml")], split)]  # noqa: E731
+    assert names(None) == ["a.npz", "b.npz", "c.npz"]
+    assert names("holdout") == ["b.npz"]
+    assert names("train") == ["a.npz", "c.npz"]

@@ -11,6 +11,8 @@ def register(sub) -> None:
     p = sub.add_parser("eval", help="evaluate a policy over many motions; writes report.json/csv/html")
     add_policy_args(p)
     p.add_argument("--motions", nargs="*", default=[], help="motion files, folders or manifests")
+    p.add_argument("--split", choices=("train", "holdout"), default=None,
+                   help="of a manifest's clips, only those of this split (default: all)")  # fmt: skip
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--duration", type=float, default=None, help="cap each clip at this many seconds")
@@ -19,7 +21,8 @@ def register(sub) -> None:
     p.set_defaults(func=_eval)
 
 
-def expand_motions(paths: list[str]) -> list[str]:
+def expand_motions(paths: list[str], split: str | None = None) -> list[str]:
+    """Files as given; folders and manifests as their clips (only `split`'s, when given)."""
     from pathlib import Path
 
     out: list[str] = []
@@ -28,7 +31,7 @@ def expand_motions(paths: list[str]) -> list[str]:
         if path.is_dir() or path.suffix in (".toml", ".json"):
             from gmt_play.motion.dataset import load_dataset
 
-            out.extend(str(e.path) for e in load_dataset(path))
+            out.extend(str(e.path) for e in load_dataset(path) if split is None or e.split == split)
         else:
             out.append(str(path))
     return out
@@ -44,7 +47,7 @@ def _eval(args) -> int:
     from gmt_play.sim.cli import options_from_args
 
     setup = EvalSetup(args.policy, args.config, args.spec, args.robot_xml, args.fps)
-    motions: Sequence[str | None] = expand_motions(args.motions) or [None]
+    motions: Sequence[str | None] = expand_motions(args.motions, args.split) or [None]
     base = options_from_args(args, args.duration)
     jobs = [EvalJob(i, m, base) for i, m in enumerate(motions)]
     for name, values in parse_sweep(args.sweep).items():
