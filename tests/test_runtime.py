@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -317,16 +316,25 @@ def test_gmt_reference_model_runs_through_the_motor_path():
     assert len(ep.records) > 10 and np.all(np.isfinite(ep.stack("qpos")))
 
 
-def test_eval_takes_one_split_of_a_manifest(tmp_path):
-    from gmt_play.evaluation.cli import expand_motions
+def test_eval_takes_one_split_of_a_manifest_and_retargets_its_human_clips(tmp_path):
+    from bvh_variants import format_bvh, mixamo_walk
 
-    for name in ("a", "b", "c"):
+    from gmt_play.evaluation.cli import expand_motions
+    from gmt_play.motion.io import load_motion
+
+    for name in ("a", "b"):
         write_native(walking_motion(seconds=1.0).copy(name=name), tmp_path / f"{name}.npz")
+    (tmp_path / "walk.bvh").write_text(format_bvh(mixamo_walk(seconds=1.0)))
     (tmp_path / "clips.toml").write_text(
         '[[clips]]\npath = "a.npz"\n\n[[clips]]\npath = "b.npz"\nsplit = "holdout"\n\n'
-        '[[clips]]\npath = "c.npz"\nsplit = "train"\n'
+        '[[clips]]\npath = "walk.bvh"\nname = "human_walk"\nsplit = "train"\n'
     )
-    names = lambda split: [Path(p).name for p in expand_motions([str(tmp_path / "clips.toml")], split)]  # noqa: E731
-    assert names(None) == ["a.npz", "b.npz", "c.npz"]
-    assert names("holdout") == ["b.npz"]
-    assert names("train") == ["a.npz", "c.npz"]
+    manifest, out = str(tmp_path / "clips.toml"), tmp_path / "eval"
+    assert expand_motions([manifest], "holdout") == [str(tmp_path / "b.npz")]
+    with pytest.raises(ValueError, match=r"clips.toml: clip 'human_walk' \(walk.bvh\) is human motion"):
+        expand_motions([manifest], "train")
+    train = expand_motions([manifest], "train", str(out))
+    assert train == [str(tmp_path / "a.npz"), str(out / "retargeted" / "human_walk.npz")]
+    g1 = load_motion(train[1])
+    assert g1.name == "human_walk" and g1.fps == 50.0 and g1.meta["retargeted_from"] == "walk.bvh"
+    assert len(expand_motions([manifest], None, str(out))) == 3

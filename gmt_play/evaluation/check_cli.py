@@ -308,7 +308,7 @@ def _check(args) -> int:
     thresholds = load_thresholds(args.thresholds)
     sweeps = sweep_values(args.sweeps, args.sweep_points, args.sweep)
     out = Path(args.out)
-    motions: list[str | None] = list(expand_motions(args.motions)) or [None]
+    motions: list[str | None] = list(expand_motions(args.motions, out_dir=args.out)) or [None]
     labels = ["A", "B"][: len(entries)]
     plans = []
     for label, entry in zip(labels, entries):

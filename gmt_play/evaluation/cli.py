@@ -21,19 +21,31 @@ def register(sub) -> None:
     p.set_defaults(func=_eval)
 
 
-def expand_motions(paths: list[str], split: str | None = None) -> list[str]:
-    """Files as given; folders and manifests as their clips (only `split`'s, when given)."""
+def expand_motions(paths: list[str], split: str | None = None, out_dir: str | None = None) -> list[str]:
+    """Files as given; folders and manifests as their clips (only `split`'s, when given). A manifest's
+    human clips (BVH, MDM) are retargeted as training retargets them, into `out_dir`/retargeted/."""
     from pathlib import Path
+
+    from gmt_play.motion.io import save_motion
 
     out: list[str] = []
     for p in paths:
         path = Path(p)
-        if path.is_dir() or path.suffix in (".toml", ".json"):
-            from gmt_play.motion.dataset import load_dataset
-
-            out.extend(str(e.path) for e in load_dataset(path) if split is None or e.split == split)
-        else:
+        if not (path.is_dir() or path.suffix in (".toml", ".json")):
             out.append(str(path))
+            continue
+        from gmt_play.motion.dataset import load_dataset
+        from gmt_play.retarget.dataset import is_human, retarget_entry
+
+        for e in load_dataset(path):
+            if split is not None and e.split != split:
+                continue
+            if not is_human(e):
+                out.append(str(e.path))
+            elif out_dir is None:
+                raise ValueError(f"{path}: clip {e.name!r} ({e.path.name}) is human motion; retarget it first")
+            else:
+                out.append(str(save_motion(retarget_entry(e), Path(out_dir) / "retargeted" / f"{e.name}.npz")))
     return out
 
 
@@ -47,7 +59,7 @@ def _eval(args) -> int:
     from gmt_play.sim.cli import options_from_args
 
     setup = EvalSetup(args.policy, args.config, args.spec, args.robot_xml, args.fps)
-    motions: Sequence[str | None] = expand_motions(args.motions, args.split) or [None]
+    motions: Sequence[str | None] = expand_motions(args.motions, args.split, args.out) or [None]
     base = options_from_args(args, args.duration)
     jobs = [EvalJob(i, m, base) for i, m in enumerate(motions)]
     for name, values in parse_sweep(args.sweep).items():

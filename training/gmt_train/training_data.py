@@ -9,48 +9,33 @@ also enters as its left-right mirror image (`<name>~mirror`, same split).
 from __future__ import annotations
 
 import hashlib
-import sys
 from pathlib import Path
 
 from gmt_play.motion.dataset import DatasetEntry, load_dataset, load_entry
 from gmt_play.motion.mirror import mirror as mirror_motion
 from gmt_play.motion.motion import Motion, to_dof
+from gmt_play.retarget.dataset import RETARGET_FPS, is_human, reader_options, retarget_entry, with_provenance
 
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "motions" / "manifest.toml"
-HUMAN_SUFFIXES = (".bvh", ".npy")
-RETARGET_FPS = 50.0
 CACHE = REPO / "data" / "cache" / "retargeted"
 
 
-def is_human(entry: DatasetEntry) -> bool:
-    return entry.path.suffix.lower() in HUMAN_SUFFIXES
-
-
 def retargeted(entry: DatasetEntry, cache: Path | None = None) -> Motion:
-    """The human clip of `entry` retargeted to the 23-DoF G1 at 50 fps (cached)."""
+    """The human clip of `entry` retargeted to the 23-DoF G1 (cached)."""
     from gmt_play.motion.io import load_motion, save_motion
 
     cache = cache or CACHE
-    options = {k: v for k, v in (("sample", entry.sample), ("repetition", entry.repetition)) if v is not None}
     key = hashlib.sha256(
-        entry.path.read_bytes() + f"|{sorted(options.items())}|fps={RETARGET_FPS}".encode()
+        entry.path.read_bytes() + f"|{sorted(reader_options(entry).items())}|fps={RETARGET_FPS}".encode()
     ).hexdigest()
     cached = cache / f"{key[:20]}.npz"
     if cached.is_file():
-        motion = load_motion(cached)
-    else:
-        from gmt_play.retarget.formats import load_human
-        from gmt_play.retarget.retarget import retarget
-
-        print(f"retargeting {entry.path.name} {options or ''} to the G1 ...", file=sys.stderr, flush=True)
-        human = load_human(entry.path, **options)
-        motion, _ = retarget(human, dof=23, fps=RETARGET_FPS)
-        cache.mkdir(parents=True, exist_ok=True)
-        save_motion(motion, cached)
-    meta = {**motion.meta, "weight": entry.weight, "category": entry.category, "split": entry.split,
-            "source": entry.source, "licence": entry.licence, "retargeted_from": entry.path.name}  # fmt: skip
-    return motion.copy(name=entry.name, meta=meta)
+        return with_provenance(load_motion(cached), entry)
+    motion = retarget_entry(entry)
+    cache.mkdir(parents=True, exist_ok=True)
+    save_motion(motion, cached)
+    return motion
 
 
 def load_training_motions(paths: list[str | Path] | None = None, fps: float | None = None,
