@@ -219,6 +219,7 @@ def test_model_card_is_written_from_the_measurements(trained, tmp_path):
     assert f"{int(teacher_rows[-1]['samples']) / 1e6:.2f} M" in card
     assert "every shipped motion completed" in card and "arms lag on fast waves" in card
     assert "Labels: the teacher at" in card
+    assert "## Learning curves" in card and (tmp_path / "card.curves.png").stat().st_size > 1000
 
     # The teacher trains on after the distillation: its later iterations must not reach the card.
     import shutil
@@ -491,3 +492,27 @@ def test_evaluation_over_perturbed_starts(trained):
     assert noisy["aggregate"]["E_mpjpe"] != clean[0]["aggregate"]["E_mpjpe"]
     assert np.isfinite(noisy["aggregate"]["E_mpkpe"])
     assert evaluate(model.mean, clips, cfg.env, "teacher", 1.0, rollouts=3) == noisy  # seeded
+
+
+def test_card_goals_are_judged_per_split_from_the_rows():
+    from gmt_train.model_card import CardGoals, goals_lines
+
+    def clip(name, split, success, completion=1.0, mpkpe=40.0, mpjpe=0.08, world=1.0):
+        return {"motion": name, "split": split, "success": success, "completion": completion,
+                "E_mpkpe": mpkpe, "E_mpjpe": mpjpe, "world_completion": world}  # fmt: skip
+
+    rows = [clip("stand", "training", True), clip("walk", "training", False, 0.5, 60.0, 0.1, 0.4),
+            clip("h1", "held out", True), clip("h2", "held out", False, 0.8)]  # fmt: skip
+    settings = {
+        "push=0.5": [clip("stand", "training", True), clip("walk", "training", True), clip("h1", "held out", False)]
+    }
+    lines = "\n".join(
+        goals_lines(rows, {"stand"}, settings, CardGoals(robustness={"push=0.5": 0.8, "delay=0.02": 0.9}))
+    )
+    assert "training clips completed ≥ 95%: 1/2 (50%) — NOT met" in lines
+    assert "mean E_mpkpe over the training clips ≤ 50 mm: 50.0 — met" in lines
+    assert "held-out clips completed ≥ 70%: 1/2 (50%) — NOT met" in lines
+    assert "mean completion over the held-out clips ≥ 85%: 90% — met" in lines
+    assert "under push=0.5 ≥ 80%: 100% of 2 — met" in lines  # the held-out clip is not a training clip
+    assert "under delay=0.02 ≥ 90%: not measured in this report" in lines
+    assert "every shipped motion completed under the world-frame rule: 1/1 — met" in lines

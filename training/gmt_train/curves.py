@@ -91,6 +91,36 @@ def _eval_panel(ax, series) -> None:
     ax2.legend(loc="lower right", fontsize=8)
 
 
+def plot_holdout(run_dir: str | Path, out: str | Path) -> Path:
+    """Held-out completion and E_mpjpe against samples, teacher and student side by side (the
+    evaluation each logs every `eval_every` iterations: held-out clips from their first frame)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    stages = [("teacher", run_dir), ("student", run_dir / "student")]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for label, folder in stages:
+        if not (folder / "progress.csv").exists():
+            continue
+        rows = _rows(folder)
+        for ax, key in zip(axes, ("eval/completion", "eval/E_mpjpe")):
+            ax.plot(*_series(rows, key), "o-", ms=3, lw=1, label=label)
+    axes[0].set_title("held-out clips: mean completion")
+    axes[0].set_ylim(0, 1.02)
+    axes[1].set_title("held-out clips: E_mpjpe (rad)")
+    for ax in axes:
+        ax.set_xlabel("samples (M)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return Path(out)
+
+
 COMPARE = ("episode/length", "/reward/joint_pos", "/reward/root_vel", "/reward/key_body")
 
 

@@ -8,11 +8,25 @@ import csv
 import json
 import os
 import platform
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-GOALS = {"E_mpjpe": 0.10, "E_mpkpe": 60.0}  # the default policy's goals on its training clips
+
+@dataclass(frozen=True)
+class CardGoals:
+    """What the default policy is held to (sim-to-sim, nominal dynamics unless a setting is named)."""
+
+    train_completed: float = 0.95  # share of training clips completed
+    train_E_mpkpe: float = 50.0  # mm, mean over training clips
+    train_E_mpjpe: float = 0.085  # rad
+    holdout_completed: float = 0.70  # share of held-out clips completed
+    holdout_completion: float = 0.85  # mean completion over held-out clips
+    # `gmt-play eval --sweep` setting -> share of training clips completed under it
+    robustness: dict[str, float] = field(
+        default_factory=lambda: {"push=0.5": 0.80, "friction=0.5": 0.90, "delay=0.02": 0.90}
+    )
 
 
 def run_summary(progress_csv: Path, upto: int | None = None) -> dict:
@@ -102,32 +116,76 @@ def metrics_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def robustness_table(report: dict) -> str:
-    """One row per swept setting of the eval (`--sweep`), over every clip of the sweep."""
-    settings = {k: v for k, v in report.get("settings", {}).items() if k != "default"}
+def setting_rows(report: dict, holdout: set[str], train_names: set[str]) -> dict[str, list[dict]]:
+    """Per swept setting of the eval (`--sweep`), its clips with their split."""
+    out: dict[str, list[dict]] = {}
+    for c in report["clips"]:
+        if c.get("setting", "default") != "default":
+            out.setdefault(c["setting"], []).append({**c, "split": _clip_split(c, holdout, train_names)})
+    return out
+
+
+def robustness_table(settings: dict[str, list[dict]]) -> str:
+    """One row per swept setting and split: the same clips as the nominal table, one disturbance."""
     if not settings:
         return "No robustness sweep in this report."
-    lines = ["| setting | clips | completed | completion | E_mpkpe (mm) | E_mpjpe (rad) |", "|---|---|---|---|---|---|"]
-    for name, a in settings.items():
-        lines.append(f"| {name} | {a['clips']} | {a.get('success', 0):.0%} | {a.get('completion', 0):.0%} | "
-                     f"{a.get('E_mpkpe', np.nan):.1f} | {a.get('E_mpjpe', np.nan):.3f} |")  # fmt: skip
+    lines = ["| setting | split | clips | completed | completion | E_mpkpe (mm) | E_mpjpe (rad) |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, rows in settings.items():
+        for split in ("training", "held out", "not in the data"):
+            sel = [r for r in rows if r["split"] == split]
+            if sel:
+                ok = sum(bool(r.get("success")) for r in sel) / len(sel)
+                lines.append(f"| {name} | {split} | {len(sel)} | {ok:.0%} | {_mean(sel, 'completion'):.0%} | "
+                             f"{_mean(sel, 'E_mpkpe'):.1f} | {_mean(sel, 'E_mpjpe'):.3f} |")  # fmt: skip
     return "\n".join(lines)
 
 
-def goals_lines(rows: list[dict], shipped: set[str]) -> list[str]:
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
+def _completed(rows: list[dict]) -> float:
+    return sum(bool(r.get("success")) for r in rows) / len(rows) if rows else float("nan")
+
+
+def goals_lines(rows: list[dict], shipped: set[str], settings: dict[str, list[dict]] | None = None,
+                goals: CardGoals = CardGoals()) -> list[str]:  # fmt: skip
+    """Each goal with its measured value and verdict; a goal without measurements says so."""
     train = [r for r in rows if r["split"] == "training"]
+    held = [r for r in rows if r["split"] == "held out"]
     ship = [r for r in rows if r["motion"] in shipped]
     ok = sum(bool(r.get("success")) for r in ship)
-    out = [f"- every shipped motion completed: {ok}/{len(ship)} — {'met' if ship and ok == len(ship) else 'NOT met'}"]
+    out = [f"- every shipped motion completed: {ok}/{len(ship)} — {_verdict(bool(ship) and ok == len(ship))}"]
     if ship and all("world_completion" in r for r in ship):
         w = sum(r["world_completion"] >= 1.0 for r in ship)
-        out[0] += f" (under the world-frame rule: {w}/{len(ship)})"
-    for k, bound in GOALS.items():
-        v = _mean(train, k)
-        unit = "mm" if k == "E_mpkpe" else "rad"
-        shown = f"{v:.1f}" if k == "E_mpkpe" else f"{v:.3f}"
+        out.append(f"- every shipped motion completed under the world-frame rule: {w}/{len(ship)} — "
+                   f"{_verdict(w == len(ship))}")  # fmt: skip
+    if train:
+        n = sum(bool(r.get("success")) for r in train)
+        out.append(f"- training clips completed ≥ {goals.train_completed:.0%}: {n}/{len(train)} "
+                   f"({_completed(train):.0%}) — {_verdict(_completed(train) >= goals.train_completed)}")  # fmt: skip
+        for key, bound, unit, shown in (("E_mpkpe", goals.train_E_mpkpe, "mm", "{:.1f}"),
+                                        ("E_mpjpe", goals.train_E_mpjpe, "rad", "{:.3f}")):  # fmt: skip
+            v = _mean(train, key)
+            out.append(
+                f"- mean {key} over the training clips ≤ {bound:g} {unit}: {shown.format(v)} — {_verdict(v <= bound)}"
+            )
+    if held:
+        n = sum(bool(r.get("success")) for r in held)
+        c = _mean(held, "completion")
+        out.append(f"- held-out clips completed ≥ {goals.holdout_completed:.0%}: {n}/{len(held)} "
+                   f"({_completed(held):.0%}) — {_verdict(_completed(held) >= goals.holdout_completed)}")  # fmt: skip
+        out.append(f"- mean completion over the held-out clips ≥ {goals.holdout_completion:.0%}: {c:.0%} — "
+                   f"{_verdict(c >= goals.holdout_completion)}")  # fmt: skip
+    for name, bound in goals.robustness.items():
+        sel = [r for r in (settings or {}).get(name, []) if r["split"] == "training"]
+        if not sel:
+            out.append(f"- training clips completed under {name} ≥ {bound:.0%}: not measured in this report")
+            continue
+        v = _completed(sel)
         out.append(
-            f"- mean {k} over the training clips ≤ {bound:g} {unit}: {shown} — {'met' if v <= bound else 'NOT met'}"
+            f"- training clips completed under {name} ≥ {bound:.0%}: {v:.0%} of {len(sel)} — {_verdict(v >= bound)}"
         )
     return out
 
@@ -161,6 +219,7 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
     holdout = {m.name for m in held}
     world = json.loads(Path(world_report).read_text()) if world_report else None
     rows = metrics_rows(report, holdout, {m.name for m in train}, world)
+    settings = setting_rows(report, holdout, {m.name for m in train})
     categories = _categories(cfg.data)
     shipped = {n for n, c in categories.items() if c == shipped_category}
     teachers_json = run_dir / "student" / "teachers.json"
@@ -200,7 +259,9 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         teacher_lineage(teachers),
         f"\nHardware: {_cpu_name()}, {os.cpu_count()} cores, {_gpu()} (the development machine, "
         "shared with other work part of the time). Curves: `gmt-train plot " + str(run_dir) + "`.\n",
-        "## Sim-to-sim evaluation\n",
+        "## Learning curves\n",
+        learning_curves(run_dir, out),
+        "\n## Sim-to-sim evaluation\n",
         f"`gmt-play eval` on the built-in 23-DoF model, physics {physics_hz:.0f} Hz, nominal dynamics "
         f"(friction {opts.get('friction') or 'default'}, no pushes, no delay), every clip from its first frame, "
         f"deterministic actions. A clip fails on a fall or when the mean key-body error passes 0.5 m, measured "
@@ -209,9 +270,9 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         f"Report: `{report_path}`" + (f", world-frame rule: `{world_report}`" if world_report else "") + ".\n",
         metrics_table(rows),
         "\nGoals:\n",
-        "\n".join(goals_lines(rows, shipped)),
+        "\n".join(goals_lines(rows, shipped, settings)),
         "\n### Robustness (same clips, one disturbance at a time)\n",
-        robustness_table(report),
+        robustness_table(settings),
         "\n## Gating behaviour\n",
         gating_table(rows),
         "\n## Known failure modes\n",
@@ -225,6 +286,27 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
     out = Path(out)
     out.write_text("\n".join(parts) + "\n")
     return out
+
+
+def learning_curves(run_dir: Path, card: Path) -> str:
+    """The held-out curves as `<card>.curves.png` beside the card, and their points as a table."""
+    from gmt_train.curves import _rows, plot_holdout
+
+    png = plot_holdout(run_dir, Path(card).with_suffix(".curves.png"))
+    lines = [f"![held-out completion and E_mpjpe against samples]({png.name})\n",
+             "Held-out clips, from their first frame, in training's own evaluation (`eval_seconds` per clip):\n",
+             "| stage | samples (M) | completion | success | E_mpjpe (rad) | E_mpkpe (mm) |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for label, folder in (("teacher", run_dir), ("student", run_dir / "student")):
+        if not (folder / "progress.csv").exists():
+            continue
+        # A resumed run logs again the iterations after its checkpoint: keep the last of each.
+        rows = {r["samples"]: r for r in _rows(folder) if r.get("eval/completion") not in (None, "")}.values()
+        for r in rows:
+            lines.append(f"| {label} | {float(r['samples']) / 1e6:.2f} | {float(r['eval/completion']):.2f} | "
+                         f"{float(r['eval/success']):.2f} | {float(r['eval/E_mpjpe']):.3f} | "
+                         f"{float(r['eval/E_mpkpe']):.0f} |")  # fmt: skip
+    return "\n".join(lines)
 
 
 def _cpu_name() -> str:
