@@ -283,7 +283,8 @@ def _policy(config_name: str, config: str, policy: bytes, extras: list[tuple[str
     return send
 
 
-def _head(port: int, extra: str) -> bytes:
+def upload_head(port: int, extra: str) -> bytes:
+    """The head of a multipart POST /api/motions (boundary `x`), with the `extra` header lines."""
     return (f"POST /api/motions HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
             f"Content-Type: multipart/form-data; boundary=x\r\n{extra}\r\n").encode()  # fmt: skip
 
@@ -296,7 +297,7 @@ def _status(answer: bytes) -> int:
 def declared_huge_body(server: Serve, sid: str) -> int:
     """Content-Length says 1.5 GB and nothing follows: the answer must not wait for the body."""
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
-        sock.sendall(_head(server.port, "Content-Length: 1500000000\r\n"))
+        sock.sendall(upload_head(server.port, "Content-Length: 1500000000\r\n"))
         return _status(sock.recv(65536))
 
 
@@ -304,20 +305,28 @@ def chunked_endless_body(server: Serve, sid: str, cap: int = 256 * 2**20) -> int
     """A chunked file part that never ends: refused once past the limit (0: sent `cap` unanswered)."""
     part = (f'--x\r\nContent-Disposition: form-data; name="session_id"\r\n\r\n{sid}\r\n'
             '--x\r\nContent-Disposition: form-data; name="file"; filename="big.npz"\r\n\r\n').encode()  # fmt: skip
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+        _, answer = endless_chunked_upload(sock, server.port, part, cap)
+    return _status(answer)
+
+
+def endless_chunked_upload(sock: socket.socket, port: int, part: bytes, cap: int) -> tuple[int, bytes]:
+    """A chunked POST /api/motions whose body starts with `part` and never ends: 64 KB chunks of zeros
+    until the server answers or `cap` bytes of them are sent. Returns the bytes sent and the answer's
+    first bytes (empty: none came)."""
     chunk = b"%x\r\n%s\r\n" % (65536, b"0" * 65536)
     sent, answer = 0, b""
-    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
-        sock.sendall(_head(server.port, "Transfer-Encoding: chunked\r\n") + b"%x\r\n%s\r\n" % (len(part), part))
-        while sent < cap and not answer:
-            readable, writable, _ = select.select([sock], [sock], [], 5.0)
-            if readable:
+    sock.sendall(upload_head(port, "Transfer-Encoding: chunked\r\n") + b"%x\r\n%s\r\n" % (len(part), part))
+    while sent < cap and not answer:
+        readable, writable, _ = select.select([sock], [sock], [], 5.0)
+        if readable:
+            answer = sock.recv(65536)
+        elif writable:
+            try:
+                sent += sock.send(chunk)
+            except (BrokenPipeError, ConnectionResetError):
                 answer = sock.recv(65536)
-            elif writable:
-                try:
-                    sent += sock.send(chunk)
-                except (BrokenPipeError, ConnectionResetError):
-                    answer = sock.recv(65536)
-    return _status(answer)
+    return sent, answer
 
 
 TRAVERSAL_NAMES = ("../../../../../tmp/gmt-evil.npz", "..\\..\\..\\gmt-evil.npz", "/etc/cron.d/gmt-evil.npz",

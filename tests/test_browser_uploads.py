@@ -4,26 +4,17 @@ the session's simulation. `gmt-play serve` runs on its built-in defaults (the sh
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from browser_helpers import BROWSER_MARKS, POLL_MS, REPO, chromium, motion_id, playground_page, serve, text
 from conftest import SHARED
-from test_browser import CHROMIUM_ARGS, POLL_MS, START_MS, TIMEOUT_MS, _free_port, _motion_id, _text, _wait_healthy
 
 from gmt_play.motion.formats.native import read_native
 from gmt_play.retarget.synthetic_human import humanml3d_bytes, mdm_results_bytes
 
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
-from test_browser import CHROMIUM  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(CHROMIUM is None, reason="no chromium on PATH (apt-get install chromium)"),
-]
+pytestmark = BROWSER_MARKS
 
 
 def _walk(seconds: float):
@@ -39,40 +30,19 @@ def served(tmp_path_factory):
     if not (REPO / "policies" / "gmt_g1_default.onnx").exists():
         pytest.skip("the shipped default policy is absent")
     tmp = tmp_path_factory.mktemp("uploads")
-    port = _free_port()
-    log = tmp / "serve.log"
-    cmd = [sys.executable, "-m", "gmt_play.cli", "serve", "--port", str(port), "--data-dir", str(tmp / "data"),
-           "--max-sessions", "1"]  # fmt: skip
-    with log.open("w") as out:
-        proc = subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}/"
-    try:
-        _wait_healthy(url, proc, log)
-        with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
-            page.set_default_timeout(TIMEOUT_MS)
-            errors: list[str] = []
-            page.on("pageerror", lambda err: errors.append(str(err)))
-            page.goto(url, wait_until="domcontentloaded")
-            page.wait_for_function("document.getElementById('mode').textContent === 'sim'", timeout=START_MS)
-            # Every text the upload status line shows, to see the progress that passed.
-            page.evaluate("""() => {
-                window.__statuses = [];
-                const el = document.getElementById('upload-status');
-                new MutationObserver(() => window.__statuses.push(el.textContent))
-                    .observe(el, {childList: true, characterData: true, subtree: true});
-            }""")
-            yield page
-            assert not errors, f"uncaught errors in the page: {errors}"
-            browser.close()
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+    with (
+        serve(tmp, "--max-sessions", "1") as (url, _),
+        chromium() as browser,
+        playground_page(browser, url, width=1280, height=800) as page,
+    ):
+        # Every text the upload status line shows, to see the progress that passed.
+        page.evaluate("""() => {
+            window.__statuses = [];
+            const el = document.getElementById('upload-status');
+            new MutationObserver(() => window.__statuses.push(el.textContent))
+                .observe(el, {childList: true, characterData: true, subtree: true});
+        }""")
+        yield page
 
 
 def _files() -> list:
@@ -103,11 +73,11 @@ def test_human_motion_upload_shows_progress_and_is_tracked(served, filename, dat
     assert any("%" in s for s in statuses), statuses  # progress was shown while it worked
     assert page.is_enabled("#motion-upload")  # and the upload control is back
 
-    page.select_option("#motion-select", _motion_id(page, name))
+    page.select_option("#motion-select", motion_id(page, name))
     page.wait_for_function(f"document.getElementById('motion-name').textContent === {name!r}", polling=POLL_MS)
-    assert "self-collision" in _text(page, "#motion-quality") and page.is_visible("#motion-quality")
+    assert "self-collision" in text(page, "#motion-quality") and page.is_visible("#motion-quality")
     page.click("#reset")
-    start = int(_text(page, "#step-count") or 0)
+    start = int(text(page, "#step-count") or 0)
     # The policy runs on the uploaded clip: steps advance and the tracking errors are live numbers,
     # until the clip ends or the robot falls (the status then names the reason).
     page.wait_for_function(
@@ -124,5 +94,5 @@ def test_human_motion_upload_shows_progress_and_is_tracked(served, filename, dat
         polling=POLL_MS,
     )
     if stays_up:  # the robot's own motion, retargeted back: the shipped policy tracks it upright
-        assert _text(page, "#status").startswith("running"), _text(page, "#status")
-        assert float(_text(page, "#err-E_mpkpe")) < 150.0
+        assert text(page, "#status").startswith("running"), text(page, "#status")
+        assert float(text(page, "#err-E_mpkpe")) < 150.0

@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import select
 import signal
 import socket
 import threading
@@ -16,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from live_serve import endless_chunked_upload, upload_head
 from readiness import wait_ready
 from server_helpers import gating_policy, raising_policy
 from starlette.websockets import WebSocketDisconnect
@@ -102,11 +102,6 @@ def _serve(app) -> tuple[object, int, threading.Thread]:
     return server, port, thread
 
 
-def _head(port: int, extra: str) -> bytes:
-    return (f"POST /api/motions HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
-            f"Content-Type: multipart/form-data; boundary=x\r\n{extra}\r\n").encode()  # fmt: skip
-
-
 def _rest(sock: socket.socket, answer: bytes) -> bytes:
     """The rest of an answer: the server closes the connection after a 413."""
     sock.settimeout(5)
@@ -124,7 +119,7 @@ def test_an_oversized_body_is_refused_before_it_is_read_on_a_real_server(tmp_pat
         # Content-Length says 1.5 GB: the answer comes before a byte of the body is sent.
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
             t0 = time.perf_counter()
-            sock.sendall(_head(port, "Content-Length: 1500000000\r\n"))
+            sock.sendall(upload_head(port, "Content-Length: 1500000000\r\n"))
             answer = sock.recv(65536)
             declared_s = time.perf_counter() - t0
             answer = _rest(sock, answer)
@@ -134,20 +129,9 @@ def test_an_oversized_body_is_refused_before_it_is_read_on_a_real_server(tmp_pat
         # Chunked: the server stops at the limit; the client sees the 413 long before it would finish.
         # (a well-formed file part that never ends: the form parser would spool it all)
         part = b'--x\r\nContent-Disposition: form-data; name="file"; filename="big.npz"\r\n\r\n'
-        chunk = b"%x\r\n%s\r\n" % (65536, b"0" * 65536)
-        sent, answer = 0, b""
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
             t0 = time.perf_counter()
-            sock.sendall(_head(port, "Transfer-Encoding: chunked\r\n") + b"%x\r\n%s\r\n" % (len(part), part))
-            while sent < 64 * 2**20 and not answer:
-                readable, writable, _ = select.select([sock], [sock], [], 5.0)
-                if readable:
-                    answer = sock.recv(65536)
-                elif writable:
-                    try:
-                        sent += sock.send(chunk)
-                    except (BrokenPipeError, ConnectionResetError):
-                        answer = sock.recv(65536)
+            sent, answer = endless_chunked_upload(sock, port, part, cap=64 * 2**20)
             chunked_s = time.perf_counter() - t0
             answer = _rest(sock, answer)
         assert answer.startswith(b"HTTP/1.1 413"), (sent, answer[:200])

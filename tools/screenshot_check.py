@@ -10,14 +10,10 @@ Needs Playwright's python package and a system chromium (`apt-get install chromi
 from __future__ import annotations
 
 import argparse
-import io
-import shutil
 from pathlib import Path
 
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-]  # fmt: skip
+from screenshot_common import CHROMIUM_ARGS, chromium_path, small_png
+
 MAX_BYTES = 600_000
 
 
@@ -25,9 +21,7 @@ def shoot(html: Path, out: Path, width: int, height: int, full_page: bool) -> tu
     """Write the screenshot; returns the (loaded, total) count of the page's images."""
     from playwright.sync_api import sync_playwright
 
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        raise SystemExit("no chromium on PATH (apt-get install chromium)")
+    chromium = chromium_path()
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": width, "height": height})
@@ -39,20 +33,8 @@ def shoot(html: Path, out: Path, width: int, height: int, full_page: bool) -> tu
         png = page.screenshot(full_page=full_page)
         browser.close()
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(small_png(png))
+    out.write_bytes(small_png(png, MAX_BYTES))
     return int(loaded), int(total)
-
-
-def small_png(png: bytes) -> bytes:
-    """The screenshot, palette-quantised if it is over MAX_BYTES."""
-    if len(png) <= MAX_BYTES:
-        return png
-    from PIL import Image
-
-    img = Image.open(io.BytesIO(png)).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-    buf = io.BytesIO()
-    img.save(buf, format="PNG", optimize=True)
-    return buf.getvalue()
 
 
 def main() -> None:

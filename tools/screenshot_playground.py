@@ -14,7 +14,6 @@ in software (swiftshader), so the page gets several seconds to draw.
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import shutil
 import socket
@@ -25,11 +24,9 @@ import time
 import urllib.request
 from pathlib import Path
 
+from screenshot_common import CHROMIUM_ARGS, chromium_path, small_png, stop_process
+
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-]  # fmt: skip
 POLICY_EXTS = (".onnx", ".pt", ".ts", ".jit")
 SIDE_FILES = (".toml", ".json", ".md")  # a policy's config and card travel with it
 OBS_SIZE, EXPERTS = 2154, 4
@@ -152,9 +149,7 @@ def start_server(policies: Path, data: Path) -> tuple[subprocess.Popen, str]:
 def shoot(url: str, args, out: Path) -> None:
     from playwright.sync_api import sync_playwright
 
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        raise SystemExit("no chromium on PATH (apt-get install chromium)")
+    chromium = chromium_path()
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": args.width, "height": args.height})
@@ -193,19 +188,7 @@ def shoot(url: str, args, out: Path) -> None:
         time.sleep(args.wait)  # the software renderer draws the paused scene
         png = page.screenshot()
         browser.close()
-    out.write_bytes(small_png(png))
-
-
-def small_png(png: bytes) -> bytes:
-    """The screenshot, palette-quantised if it is over MAX_BYTES."""
-    if len(png) <= MAX_BYTES:
-        return png
-    from PIL import Image
-
-    img = Image.open(io.BytesIO(png)).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
-    buf = io.BytesIO()
-    img.save(buf, format="PNG", optimize=True)
-    return buf.getvalue()
+    out.write_bytes(small_png(png, MAX_BYTES))
 
 
 def main() -> None:
@@ -237,11 +220,7 @@ def main() -> None:
         try:
             shoot(url, args, out)
         finally:
-            proc.terminate()
-            try:
-                proc.wait(15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_process(proc, 15.0)
     print(f"wrote {out} ({out.stat().st_size // 1024} KiB)")
 
 

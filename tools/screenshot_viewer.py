@@ -10,19 +10,14 @@ in software (swiftshader), so the page gets several seconds to draw.
 from __future__ import annotations
 
 import argparse
-import shutil
 import time
 from pathlib import Path
 
 from playwright.sync_api import sync_playwright
+from screenshot_common import CHROMIUM_ARGS, chromium_path
 
 from gmt_play.robot import ModelOptions, load_robot
 from gmt_play.viewer.app import MotionViewer, demo_motion
-
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-]  # fmt: skip
 
 
 def main() -> None:
@@ -46,9 +41,7 @@ def main() -> None:
     viewer = MotionViewer(motions, robot, port=0, verbose=False)
     viewer.set_playing(False)  # a still pose: the screenshot should not depend on timing
     viewer.seek(args.time)
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        raise SystemExit("no chromium on PATH (apt-get install chromium)")
+    chromium = chromium_path()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     try:
