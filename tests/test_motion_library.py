@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import shared_path
+from runtime_helpers import walking_motion
 
 from gmt_play import quat
 from gmt_play.motion import Motion, concatenate, cut, resample, to_dof
@@ -141,3 +142,17 @@ def test_reuse_buffers_give_the_same_values(robot23):
     reused = lib.query(ids, times, reuse=True)
     for field in ("root_pos", "root_quat_wxyz", "joint_pos", "joint_vel", "key_body_pos"):
         np.testing.assert_array_equal(getattr(fresh, field), getattr(reused, field))
+
+
+def test_manifest_clip_names_are_unique(tmp_path):
+    from gmt_play.motion.dataset import load_dataset
+    from gmt_play.motion.errors import MotionFormatError
+    from gmt_play.motion.formats.native import write_native
+
+    write_native(walking_motion(seconds=1.0), tmp_path / "a.npz")
+    write_native(walking_motion(seconds=1.0), tmp_path / "b.npz")
+    (tmp_path / "m.toml").write_text(
+        '[[clips]]\npath = "a.npz"\nname = "walk"\n\n[[clips]]\npath = "b.npz"\nname = "walk"\n'
+    )
+    with pytest.raises(MotionFormatError, match=r"m.toml.*two clips are named 'walk'"):
+        load_dataset(tmp_path / "m.toml")

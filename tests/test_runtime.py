@@ -319,7 +319,7 @@ def test_gmt_reference_model_runs_through_the_motor_path():
 def test_eval_takes_one_split_of_a_manifest_and_retargets_its_human_clips(tmp_path):
     from bvh_variants import format_bvh, mixamo_walk
 
-    from gmt_play.evaluation.cli import expand_motions
+    from gmt_play.evaluation.cli import expand_motions, expand_named
     from gmt_play.motion.io import load_motion
 
     for name in ("a", "b"):
@@ -338,3 +338,4 @@ def test_eval_takes_one_split_of_a_manifest_and_retargets_its_human_clips(tmp_pa
     g1 = load_motion(train[1])
     assert g1.name == "human_walk" and g1.fps == 50.0 and g1.meta["retargeted_from"] == "walk.bvh"
     assert len(expand_motions([manifest], None, str(out))) == 3
+    assert [n for _, n in expand_named([manifest], "train", str(out))] == ["a", "human_walk"]

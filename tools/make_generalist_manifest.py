@@ -38,7 +38,9 @@ def main() -> None:
     for p in sorted((shared / "data/motions/gmt").glob("*.pkl")):
         from gmt_play.motion.io import load_motion
 
-        clips.append({"path": rel(p), "name": p.stem, "category": "gmt", "source": "GMT release",
+        # GMT's squat shares its file name with the shipped one: names must be unique in a manifest.
+        name = f"gmt_{p.stem}" if any(c["name"] == p.stem for c in clips) else p.stem
+        clips.append({"path": rel(p), "name": name, "category": "gmt", "source": "GMT release",
                       "licence": "Apache-2.0", "duration_s": load_motion(p).duration})  # fmt: skip
     moves = sorted((shared / "data/motions/g1_moves/csv").glob("*.csv"))
     rest = [p.stem for p in moves if p.stem not in FIXED_HOLDOUT]

@@ -22,17 +22,25 @@ def register(sub) -> None:
 
 
 def expand_motions(paths: list[str], split: str | None = None, out_dir: str | None = None) -> list[str]:
-    """Files as given; folders and manifests as their clips (only `split`'s, when given). A manifest's
-    human clips (BVH, MDM) are retargeted as training retargets them, into `out_dir`/retargeted/."""
+    """The motion files of `expand_named`."""
+    return [path for path, _ in expand_named(paths, split, out_dir)]
+
+
+def expand_named(
+    paths: list[str], split: str | None = None, out_dir: str | None = None
+) -> list[tuple[str, str | None]]:
+    """(file, name) per clip: files as given (named by their motion); folders and manifests as their
+    clips, named as the manifest names them (only `split`'s, when given). A manifest's human clips
+    (BVH, MDM) are retargeted as training retargets them, into `out_dir`/retargeted/."""
     from pathlib import Path
 
     from gmt_play.motion.io import save_motion
 
-    out: list[str] = []
+    out: list[tuple[str, str | None]] = []
     for p in paths:
         path = Path(p)
         if not (path.is_dir() or path.suffix in (".toml", ".json")):
-            out.append(str(path))
+            out.append((str(path), None))
             continue
         from gmt_play.motion.dataset import load_dataset
         from gmt_play.retarget.dataset import is_human, retarget_entry
@@ -41,11 +49,12 @@ def expand_motions(paths: list[str], split: str | None = None, out_dir: str | No
             if split is not None and e.split != split:
                 continue
             if not is_human(e):
-                out.append(str(e.path))
+                out.append((str(e.path), e.name))
             elif out_dir is None:
                 raise ValueError(f"{path}: clip {e.name!r} ({e.path.name}) is human motion; retarget it first")
             else:
-                out.append(str(save_motion(retarget_entry(e), Path(out_dir) / "retargeted" / f"{e.name}.npz")))
+                target = save_motion(retarget_entry(e), Path(out_dir) / "retargeted" / f"{e.name}.npz")
+                out.append((str(target), e.name))
     return out
 
 
@@ -59,13 +68,13 @@ def _eval(args) -> int:
     from gmt_play.sim.cli import options_from_args
 
     setup = EvalSetup(args.policy, args.config, args.spec, args.robot_xml, args.fps)
-    motions: Sequence[str | None] = expand_motions(args.motions, args.split, args.out) or [None]
+    clips: Sequence[tuple[str | None, str | None]] = expand_named(args.motions, args.split, args.out) or [(None, None)]
     base = options_from_args(args, args.duration)
-    jobs = [EvalJob(i, m, base) for i, m in enumerate(motions)]
-    for name, values in parse_sweep(args.sweep).items():
+    jobs = [EvalJob(i, m, base, name=n) for i, (m, n) in enumerate(clips)]
+    for key, values in parse_sweep(args.sweep).items():
         for v in values:
-            for m in motions:
-                jobs.append(EvalJob(len(jobs), m, apply_setting(base, name, v), label=f"{name}={v:g}"))
+            for m, n in clips:
+                jobs.append(EvalJob(len(jobs), m, apply_setting(base, key, v), label=f"{key}={v:g}", name=n))
     t0 = time.perf_counter()
     results = run_jobs(setup, jobs, workers=args.workers)
     wall = time.perf_counter() - t0

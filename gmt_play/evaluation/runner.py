@@ -20,6 +20,7 @@ class EvalJob:
     motion: str | None  # motion file; None for a policy's baked motion
     options: SimOptions
     label: str = ""  # sweep setting, e.g. "friction=0.3"
+    name: str | None = None  # the clip's name in the report (a manifest's); None: the motion's own
     steps: bool = False  # also return every step's gating and motion features (gmt-play atlas)
     physics_dt: float | None = None  # physics step instead of the policy's own; the control period is kept
     robot_xml: str | None = None  # robot MJCF for this job instead of the setup's
@@ -71,6 +72,7 @@ def run_job(job: EvalJob) -> ClipResult:
     probe = None
     try:
         reference, name = reference_for(loaded, robot, job.motion, setup.fps)
+        name = job.name or name
         stage = "run"
         sim = _simulator_class(job.options)(loaded, reference, robot, job.options)
         if job.analyse is None:

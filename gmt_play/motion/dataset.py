@@ -195,7 +195,18 @@ def _manifest_entries(manifest: Path) -> list[DatasetEntry]:
                                 source=_string(manifest, f"{where}.source", clip.get("source", "")),
                                 licence=_string(manifest, f"{where}.licence", clip.get("licence", "")),
                                 **{k: _index(manifest, f"{where}.{k}", clip[k]) for k in ("sample", "repetition") if k in clip}))  # fmt: skip
+    _check_unique_names(manifest, out)
     return out
+
+
+def _check_unique_names(manifest: Path, entries: list[DatasetEntry]) -> None:
+    """Reports, held-out lists and sampling statistics go by clip name: two clips may not share one."""
+    seen: dict[str, Path] = {}
+    for e in entries:
+        if e.name in seen:
+            raise MotionFormatError(manifest, "clips", f"two clips are named {e.name!r} ({seen[e.name]} and {e.path}); "
+                                    "give one a 'name' of its own")  # fmt: skip
+        seen[e.name] = e.path
 
 
 def is_manifest(path: str | Path) -> bool:
