@@ -506,9 +506,9 @@ def test_card_goals_are_judged_per_split_from_the_rows():
     settings = {
         "push=0.5": [clip("stand", "training", True), clip("walk", "training", True), clip("h1", "held out", False)]
     }
-    lines = "\n".join(
-        goals_lines(rows, {"stand"}, settings, CardGoals(robustness={"push=0.5": 0.8, "delay=0.02": 0.9}))
-    )
+    goals = CardGoals(robustness={"push=0.5": 0.8, "delay=0.02": 0.9})
+    lines = "\n".join(goals_lines(rows, {"stand"}, settings, goals, human={"walk"}))
+    assert "retargeted human clips completed: 0/1 — NOT met" in lines
     assert "training clips completed ≥ 95%: 1/2 (50%) — NOT met" in lines
     assert "mean E_mpkpe over the training clips ≤ 50 mm: 50.0 — met" in lines
     assert "held-out clips completed ≥ 70%: 1/2 (50%) — NOT met" in lines

@@ -150,7 +150,7 @@ def _completed(rows: list[dict]) -> float:
 
 
 def goals_lines(rows: list[dict], shipped: set[str], settings: dict[str, list[dict]] | None = None,
-                goals: CardGoals = CardGoals()) -> list[str]:  # fmt: skip
+                goals: CardGoals = CardGoals(), human: set[str] = frozenset()) -> list[str]:  # fmt: skip
     """Each goal with its measured value and verdict; a goal without measurements says so."""
     train = [r for r in rows if r["split"] == "training"]
     held = [r for r in rows if r["split"] == "held out"]
@@ -178,6 +178,10 @@ def goals_lines(rows: list[dict], shipped: set[str], settings: dict[str, list[di
                    f"({_completed(held):.0%}) — {_verdict(_completed(held) >= goals.holdout_completed)}")  # fmt: skip
         out.append(f"- mean completion over the held-out clips ≥ {goals.holdout_completion:.0%}: {c:.0%} — "
                    f"{_verdict(c >= goals.holdout_completion)}")  # fmt: skip
+    humans = [r for r in rows if r["motion"] in human]
+    if humans:
+        n = sum(bool(r.get("success")) for r in humans)
+        out.append(f"- retargeted human clips completed: {n}/{len(humans)} — {_verdict(n == len(humans))}")
     for name, bound in goals.robustness.items():
         sel = [r for r in (settings or {}).get(name, []) if r["split"] == "training"]
         if not sel:
@@ -270,7 +274,9 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
         f"Report: `{report_path}`" + (f", world-frame rule: `{world_report}`" if world_report else "") + ".\n",
         metrics_table(rows),
         "\nGoals:\n",
-        "\n".join(goals_lines(rows, shipped, settings)),
+        "\n".join(
+            goals_lines(rows, shipped, settings, human={n for n, c in categories.items() if c.startswith("human")})
+        ),
         "\n### Robustness (same clips, one disturbance at a time)\n",
         robustness_table(settings),
         "\n## Gating behaviour\n",
