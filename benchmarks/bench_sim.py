@@ -140,7 +140,7 @@ def _wrap_parts(sim, timer: PartTimer) -> None:
     for name in ("_record", "_make_record"):
         if hasattr(sim, name):
             timer.wrap(sim, name, "step record")
-    for name in ("_foot_state",):
+    for name in ("_foot_state", "_step_metrics"):
         if hasattr(sim, name):
             timer.wrap(sim, name, "per-step metrics")
     timer.wrap(loop_module, "_world_yaw_rate", "per-step metrics")

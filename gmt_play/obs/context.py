@@ -111,7 +111,8 @@ class ObsContext:
         key = ("times", offsets)
         times = self._ref_cache.get(key)
         if times is None:
-            t, dt = float(self.time), float(self.control_dt)
+            t = self.motion_time  # self.time, without the property's call
+            t, dt = float(self.step * self.control_dt if t is None else t), float(self.control_dt)
             if len(offsets) == 1:  # the usual single offset, without a comprehension's call
                 times = np.array([t + dt * float(offsets[0])])
             else:
@@ -151,7 +152,8 @@ class ObsContext:
         pose = self._ref_cache.get(key)
         if pose is None:
             ref = self.reference if self.reference is not None else self._reference()
-            pose = self._ref_cache[key] = ref.body_pose(body, self._times(offsets))
+            times = self._ref_cache.get(("times", offsets))  # _times' own cache, without its call
+            pose = self._ref_cache[key] = ref.body_pose(body, self._times(offsets) if times is None else times)
         return pose
 
     def ref_body_poses(self, bodies: Sequence[str], offsets: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import copy
 import functools
+import inspect
 import json
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import cast
@@ -162,6 +164,8 @@ class Segment:
 # A compiled spec is a list of writers: each evaluates one term and writes it into its place.
 Writer = Callable[[ObsContext], None]
 _FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
+# np.concatenate without its __array_function__ dispatch (a Python call that lists the arguments)
+_concatenate = getattr(np.concatenate, "_implementation", np.concatenate)
 
 
 def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray) -> Writer:
@@ -230,7 +234,9 @@ def _term_value(ts: TermSpec, offsets: tuple[int, ...] | None) -> Callable[[ObsC
     if comps is None and lo is None and scale is None:
         # The term's output as it is. The concatenation converts what is not a float array as the
         # writer does (any value float64 holds exactly rounds to the same float32 either way).
-        return functools.partial(fn, **params)
+        if not params and TERMS[ts.term].context_field:  # read the field from C: no Python call
+            return operator.attrgetter(TERMS[ts.term].context_field)
+        return fn if _all_defaults(fn, params) else functools.partial(fn, **params)
 
     def value(ctx: ObsContext) -> np.ndarray:
         v = fn(ctx, **params)
@@ -245,6 +251,22 @@ def _term_value(ts: TermSpec, offsets: tuple[int, ...] | None) -> Callable[[ObsC
         return v
 
     return value
+
+
+def _all_defaults(fn: Callable, params: dict) -> bool:
+    """Whether every param is a plain value (str, number, bool, None, tuple of ints) equal to fn's own
+    default for it: then fn(ctx) is fn(ctx, **params), without a partial's keyword call."""
+    sig = inspect.signature(fn).parameters
+    for key, value in params.items():
+        default = sig[key].default if key in sig else inspect.Parameter.empty
+        plain = (
+            value is None
+            or type(value) in (str, int, float, bool)
+            or (type(value) is tuple and all(type(v) is int for v in value))
+        )
+        if not plain or type(value) is not type(default) or value != default:
+            return False
+    return True
 
 
 def _copy_writer(src: np.ndarray, dst: np.ndarray) -> Writer:
@@ -375,8 +397,8 @@ class ObsBuilder:
         self._emit = [h for h in self._history if not h.idle]
         self._pending = False
         # A spec of plain terms only (no groups, histories or shared terms, so nothing reads the
-        # output buffer back) is built by one concatenation of the values: one store instead of one
-        # per term.
+        # output buffer back) is built by one concatenation of the values into a new float32 array:
+        # one store instead of one per term, and no copy.
         self._values = None
         if all(isinstance(it, TermSpec) for it in spec.items) and len(self._writers) == len(spec.items):
             plain = cast("list[TermSpec]", spec.items)  # every item a TermSpec, as just checked
@@ -427,7 +449,7 @@ class ObsBuilder:
         """The observation for this step. Call `commit()` after the policy has run."""
         if self._values is not None:
             self._pending = True
-            return np.concatenate([value(ctx) for value in self._values], axis=None, out=self._out).copy()
+            return _concatenate([value(ctx) for value in self._values], axis=None, dtype=np.float32)  # a new array
         for write in self._writers:
             write(ctx)
         for h in self._emit:

@@ -21,6 +21,7 @@ from gmt_play import quat
 from gmt_play.obs.context import ObsContext
 
 SizeFn = Callable[[int, int, dict], int]  # (num_joints, num_actions, params) -> size
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class Term:
     aka: str = ""  # what other frameworks call it
     size_doc: str | None = None  # the size column of the docs, when it depends on params
     defaults: dict = field(default_factory=dict)  # the params' default values
+    context_field: str = ""  # without params, the term is this ObsContext field as it is
 
     def dim(self, num_joints: int, num_actions: int, params: dict | None = None) -> int:
         return self.size(num_joints, num_actions, params or {})
@@ -56,7 +58,17 @@ def _size_fn(dim: int | Callable[..., int]) -> SizeFn:
     return dim
 
 
-def term(kind: str, dim, doc: str, *, aka: str = "", choices: dict | None = None, bodies=None, size_doc=None):
+def term(
+    kind: str,
+    dim,
+    doc: str,
+    *,
+    aka: str = "",
+    choices: dict | None = None,
+    bodies=None,
+    size_doc=None,
+    context_field="",
+):
     def wrap(fn):
         sig = list(inspect.signature(fn).parameters.values())[1:]  # after ctx
         names = tuple(p.name for p in sig if p.name != "offsets" and p.kind is not p.VAR_KEYWORD)
@@ -64,7 +76,7 @@ def term(kind: str, dim, doc: str, *, aka: str = "", choices: dict | None = None
         defaults = {p.name: p.default for p in sig if p.name in names and p.name not in required}
         TERMS[fn.__name__] = Term(
             fn, kind, doc, _size_fn(dim), names, required, dict(choices or {}),
-            bodies or (lambda p: ()), aka, size_doc, defaults,
+            bodies or (lambda p: ()), aka, size_doc, defaults, context_field,
         )  # fmt: skip
         return fn
 
@@ -110,12 +122,14 @@ def _orientation(ctx: ObsContext, body: str | None) -> np.ndarray:
     return ctx.imu_quat if body is None else ctx.robot_body(body)[1]
 
 
-@term("robot", 3, "IMU angular velocity (gyro), pelvis frame, rad/s", aka="Isaac Lab/mjlab `base_ang_vel`")
+@term("robot", 3, "IMU angular velocity (gyro), pelvis frame, rad/s", aka="Isaac Lab/mjlab `base_ang_vel`",
+      context_field="imu_gyro")  # fmt: skip
 def base_ang_vel(ctx: ObsContext) -> np.ndarray:
     return ctx.imu_gyro
 
 
-@term("robot", 3, "IMU linear velocity (velocimeter), pelvis frame, m/s", aka="Isaac Lab/mjlab `base_lin_vel`")
+@term("robot", 3, "IMU linear velocity (velocimeter), pelvis frame, m/s", aka="Isaac Lab/mjlab `base_lin_vel`",
+      context_field="imu_lin_vel")  # fmt: skip
 def base_lin_vel(ctx: ObsContext) -> np.ndarray:
     return ctx.imu_lin_vel
 
@@ -159,14 +173,15 @@ def joint_pos_rel(ctx: ObsContext, joints: list[str] | None = None) -> np.ndarra
     return ctx.joint_pos[i] - ctx.default_pos[i]
 
 
-@term("robot", _j, "joint positions, rad; `joints` = [names] picks and orders them", aka="Isaac Lab `joint_pos`")
+@term("robot", _j, "joint positions, rad; `joints` = [names] picks and orders them", aka="Isaac Lab `joint_pos`",
+      context_field="joint_pos")  # fmt: skip
 def joint_pos(ctx: ObsContext, joints: list[str] | None = None) -> np.ndarray:
     return ctx.joint_pos if not joints else ctx.joint_pos[ctx.joint_index(joints)]
 
 
 @term("robot", _j, "joint velocities, rad/s; `joints` = [names] picks and orders them; `zero` = [indices into "
       "this term] sets those entries to 0 (GMT: ankles)",
-      aka="Isaac Lab `joint_vel_rel`, HumanoidVerse `dof_vel`")  # fmt: skip
+      aka="Isaac Lab `joint_vel_rel`, HumanoidVerse `dof_vel`", context_field="joint_vel")  # fmt: skip
 def joint_vel(ctx: ObsContext, zero: list[int] | None = None, joints: list[str] | None = None) -> np.ndarray:
     v = ctx.joint_vel if not joints else ctx.joint_vel[ctx.joint_index(joints)]
     if not zero:
@@ -176,9 +191,8 @@ def joint_vel(ctx: ObsContext, zero: list[int] | None = None, joints: list[str] 
     return v
 
 
-@term(
-    "robot", _a, "the previous raw policy output (action order)", aka="Isaac Lab `last_action`, HumanoidVerse `actions`"
-)
+@term("robot", _a, "the previous raw policy output (action order)",
+      aka="Isaac Lab `last_action`, HumanoidVerse `actions`", context_field="last_action")  # fmt: skip
 def last_action(ctx: ObsContext) -> np.ndarray:
     return ctx.last_action
 
@@ -322,8 +336,26 @@ def motion_time_left(ctx: ObsContext, offsets=(0,)) -> np.ndarray:
       aka="BeyondMimic `motion_anchor_pos_b`", choices=FRAMES, bodies=_body)  # fmt: skip
 def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", frame: str = "body") -> np.ndarray:
     ref_pos, _ = ctx.ref_body_pose(body, offsets)
-    pos, q = ctx.robot_body(body)
-    return quat.rotate_inv(_frame_quat(q, frame), ref_pos - pos)  # q broadcasts over the offsets
+    # robot_body and _frame_quat, without their calls (this runs every step)
+    pos, q = ctx.body_pose.get(body) or ctx.robot_body(body)
+    q = quat.yaw_quat(q) if frame == HEADING else q
+    if (
+        ref_pos.shape == (1, 3)
+        and pos.shape == (3,)
+        and q.shape == (4,)
+        and ref_pos.dtype == pos.dtype == q.dtype == _F64
+    ):
+        # One offset (the usual case): the subtraction and rotate_inv's rotation on floats, written out:
+        # v rotated by the conjugate (w, -u), v + w t + (-u) x t with t = 2 (-u) x v, the same operations.
+        ((r0, r1, r2),) = ref_pos.tolist()
+        p0, p1, p2 = pos.tolist()
+        w, x, y, z = q.tolist()
+        x, y, z, v0, v1, v2 = -x, -y, -z, r0 - p0, r1 - p1, r2 - p2
+        t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+        return np.array(
+            [[v0 + w * t0 + (y * t2 - z * t1), v1 + w * t1 + (z * t0 - x * t2), v2 + w * t2 + (x * t1 - y * t0)]]
+        )
+    return quat.rotate_inv(q, ref_pos - pos)  # q broadcasts over the offsets
 
 
 @term("reference", 6, "orientation of the reference `body` (default torso_link) relative to the robot's same body "
@@ -331,8 +363,22 @@ def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link",
       aka="BeyondMimic `motion_anchor_ori_b`", choices=FRAMES, bodies=_body)  # fmt: skip
 def motion_anchor_ori_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", frame: str = "body") -> np.ndarray:
     _, ref_q = ctx.ref_body_pose(body, offsets)
-    _, q = ctx.robot_body(body)
-    return quat.relative_rot6d(_frame_quat(q, frame), ref_q).reshape(len(offsets), 6)  # q broadcasts
+    # robot_body and _frame_quat, without their calls (this runs every step)
+    _, q = ctx.body_pose.get(body) or ctx.robot_body(body)
+    q = quat.yaw_quat(q) if frame == HEADING else q
+    if ref_q.shape == (1, 4) and q.shape == (4,) and ref_q.dtype == q.dtype == _F64:
+        # One offset (the usual case): relative_rot6d's float path, written out, as (1, 6): the product
+        # conj(q)·ref_q, then the first two columns of its rotation matrix, the same operations.
+        a0, a1, a2, a3 = q.tolist()
+        a1, a2, a3 = -a1, -a2, -a3
+        ((b0, b1, b2, b3),) = ref_q.tolist()
+        w = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3
+        x = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2
+        y = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+        z = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * y + w * z),
+                          1 - 2 * (x * x + z * z), 2 * (x * z - w * y), 2 * (y * z + w * x)]])  # fmt: skip
+    return quat.relative_rot6d(q, ref_q)  # (H, 6): q broadcasts over the offsets
 
 
 @term("reference", 4, "orientation of the reference `body` relative to the robot's same body (or its heading), "

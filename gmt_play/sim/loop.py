@@ -11,18 +11,22 @@ reads joints in `obs_joint_names` order and the policy writes `action_joint_name
 default to joint_names); the reference is in the robot's joint order.
 
 Per step the loop's own Python is what it costs beyond physics and inference (benchmarks/bench_sim.py
-measures the ratio), so the step avoids work that cannot change a bit of its results: MjData views
-made once, one reference query for many steps ahead (`elementwise` references), the failure check
-cleared by cheap sums and bounds when far from every limit (the rule itself decides anything near
-one). tests/test_loop_identity.py runs it against the plain per-step code, bit for bit.
+measures the ratio), and at a few dozen numbers per call numpy's per-call cost, not arithmetic, is
+what counts; so the step avoids work that cannot change a bit of its results: what it reads of MjData
+in a few gathers of one `take` each (the observation's share into one buffer whose views are made
+once), small sums on Python floats, one reference query for many steps ahead (`elementwise`
+references), the failure check cleared by cheap sums and bounds when far from every limit (the rule
+itself decides anything near one). tests/test_loop_identity.py runs it against the plain per-step
+code, bit for bit.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
-from typing import cast
 
 import mujoco
 import numpy as np
@@ -40,6 +44,16 @@ from gmt_play.robot.robot import Robot, load_robot
 from gmt_play.sim.imu import ImuReader
 from gmt_play.sim.options import SimOptions
 
+try:  # what np.einsum calls when not optimising, without its Python-level dispatch
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    _einsum = np.einsum
+try:  # the ufunc np.clip computes with (min(max(x, low), high), NaNs and signed zeros as np.clip)
+    from numpy._core.umath import clip as _clip_ufunc  # pyright: ignore[reportAttributeAccessIssue]
+except ImportError:  # pragma: no cover - other numpy layouts
+    _clip_ufunc = None
+
+_F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)
 QUERY_AHEAD = 32  # policy steps of reference states queried at once (for `elementwise` references)
 _STATE_FIELDS = [f.name for f in fields(MotionState)]
 
@@ -163,8 +177,7 @@ class Simulator:
             )
         self._body_ids = np.array(ids, dtype=np.intp)
         self._foot_ids = [int(b) for b in self._feet]
-        self._foot_vel = np.zeros((len(self._foot_ids), 6))  # scratch for mj_objectVelocity
-        self._foot_rows = list(self._foot_vel)
+        self._key_offsets = robot.key_body_offsets
         # The offset tuples one reference query answers per step: the observation's and the record's (0,);
         # with fewer than two distinct ones there is nothing to share (ref_state asks on demand).
         self._prefetch = [*dict.fromkeys([*self.builder.reference_offsets, (0,)])]
@@ -178,8 +191,17 @@ class Simulator:
         # buffers themselves never move).
         d = self.data
         self._qpos, self._qvel, self._ctrl, self._force = d.qpos, d.qvel, d.ctrl, d.actuator_force
-        self._xpos, self._xquat, self._xmat = d.xpos, d.xquat, d.xmat
-        self._rule_for: tuple | None = None  # (failure rule, check_tracking) the cached rule was made for
+        self._xquat = d.xquat
+        # What the step's metrics and the check read of the state after the physics step, one gather each.
+        root = [int(self.model.body_rootid[b]) for b in self._foot_ids]
+        self._metrics_gather = _gather(
+            d,
+            [(d.qpos, range(3, 7)), (d.qvel, range(3, 6))]
+            + [piece for b, r in zip(self._foot_ids, root) for piece in _foot_pieces(d, b, r)],
+        )
+        self._check_gather = _gather(d, [(d.qpos, range(7)), (d.xquat, [4 * self._torso + 1, 4 * self._torso + 2])])
+        self._sensing()
+        self._rule_for: tuple | None = None  # what check compares with, and the options it was made for
         self._rng = np.random.default_rng(self.options.seed)
         self.reset()
 
@@ -197,6 +219,33 @@ class Simulator:
         ids = np.array([by_joint[n] for n in names])
         position = bool(np.all(m.actuator_biastype[ids] == mujoco.mjtBias.mjBIAS_AFFINE))
         return ids, position
+
+    def _sensing(self) -> None:
+        """What _context reads of MjData, in one gather into one buffer, overwritten every step, whose
+        views are made here once: the IMU's sensors (when the model has all three), the observed
+        bodies' poses, the key bodies' positions and frames, the observed joints and the root's pose.
+        What the step record keeps of it is copied out (the IMU) or computed into a new array (the key
+        bodies)."""
+        d, imu = self.data, self.imu
+        keys = self.robot.key_body_ids.tolist()
+        pieces: list[tuple[np.ndarray, Sequence[int]]] = []
+        named = [a for a in (imu.quat, imu.gyro, imu.vel) if a is not None]  # the IMU's sensors in sensordata
+        sensors = len(named) == 3
+        if sensors:
+            pieces += [(d.sensordata, range(a.start, a.stop)) for a in named]
+        for b in self._body_ids.tolist():
+            pieces += [(d.xpos, range(3 * b, 3 * b + 3)), (d.xquat, range(4 * b, 4 * b + 4))]
+        pieces += [(d.xpos, [3 * b + j for b in keys for j in range(3)])]
+        pieces += [(d.xmat, [9 * b + j for b in keys for j in range(9)])]
+        pieces += [(d.qpos, self._obs_qadr.tolist()), (d.qvel, self._obs_vadr.tolist()), (d.qpos, range(7))]
+        buffer = np.zeros(sum(len(i) for _, i in pieces))
+        self._sense_gather = _gather(d, pieces, out=buffer)
+        views = [buffer[part] for part in _parts(pieces)]
+        self._imu_views = (views.pop(0), views.pop(0), views.pop(0)) if sensors else None  # else ImuReader
+        self._body_views = {name: (views.pop(0), views.pop(0)) for name in self._body_names}
+        key_pos, key_frames, self._joint_pos, self._joint_vel, root = views
+        self._key_pos, self._key_frames = key_pos.reshape(len(keys), 3), key_frames.reshape(len(keys), 3, 3)
+        self._root_pos, self._root_quat = root[:3], root[3:]
 
     def _apply_randomisation(self) -> None:
         m, o = self.model, self.options
@@ -261,36 +310,50 @@ class Simulator:
         return self.start_time + self.step_count * self.control_dt
 
     def context(self) -> ObsContext:
-        """What the observation reads this step (and the record's present reference, prefetched)."""
-        return self._context(self._qpos.copy(), self._qvel.copy())
+        """What the observation reads this step (and the record's present reference, prefetched), in
+        arrays of its own: the contexts of the steps themselves share one buffer, overwritten every step."""
+        ctx = self._context(self._qpos.copy(), self._qvel.copy())
+        ctx.joint_pos, ctx.joint_vel, ctx.imu_lin_vel = (
+            ctx.joint_pos.copy(),
+            ctx.joint_vel.copy(),
+            ctx.imu_lin_vel.copy(),
+        )
+        ctx.root_pos, ctx.root_quat = ctx.root_pos.copy(), ctx.root_quat.copy()
+        ctx.body_pose = {b: (p.copy(), q.copy()) for b, (p, q) in ctx.body_pose.items()}
+        return ctx
 
     def _context(self, qpos: np.ndarray, qvel: np.ndarray) -> ObsContext:
-        """context(), reading the state from copies of qpos and qvel (the step record keeps them)."""
-        q_imu, gyro, vel = self.imu.read(self.data)
-        poses = {}
-        if self._body_names:
-            # one gather each (copies); take gives fancy indexing's rows at half its cost
-            pos, rot = self._xpos.take(self._body_ids, axis=0), self._xquat.take(self._body_ids, axis=0)
-            poses = {b: (pos[k], rot[k]) for k, b in enumerate(self._body_names)}
+        """context() for step(): qpos and qvel are the copies the step record keeps (the root's velocity
+        is a view of qvel); what only the observation reads stays in the shared buffer (see _sensing)."""
+        self._sense_gather()
+        if self._imu_views is not None:
+            quat, gyro, vel = self._imu_views
+            q_imu, gyro = quat.copy(), gyro.copy()  # the step record keeps them
+        else:
+            q_imu, gyro, vel = self.imu.read(self.data)
+        # Robot.key_body_positions_of on the gathered rows, position + frame · offset, into a new array
+        key = _einsum("kij,kj->ki", self._key_frames, self._key_offsets)
+        np.add(self._key_pos, key, out=key)
+        # Positional, in the fields' order (keyword arguments cost a dict per step).
         ctx = ObsContext(
-            step=self.step_count,
-            control_dt=self.control_dt,
-            motion_time=self.start_time + self.step_count * self.control_dt,
-            joint_pos=qpos.take(self._obs_qadr),  # copies
-            joint_vel=qvel.take(self._obs_vadr),
-            default_pos=self._obs_default,
-            imu_quat=q_imu,
-            imu_gyro=gyro,
-            imu_lin_vel=vel,
-            last_action=self.last_action,
-            root_pos=qpos[:3],  # views of the copies
-            root_quat=qpos[3:7],
-            root_lin_vel=qvel[:3],
-            body_pose=poses,
-            key_body_pos=self.robot.key_body_positions_of(self._xpos, self._xmat),
-            reference=self.reference,
-            joint_names=self.obs_joint_names,
-            ref_joint_index=self._ref_joint_index,
+            self.step_count,  # step
+            self.control_dt,  # control_dt
+            self._joint_pos,
+            self._joint_vel,
+            self._obs_default,  # default_pos
+            q_imu,
+            gyro,
+            vel,
+            self.last_action,
+            self._root_pos,
+            self._root_quat,
+            qvel[:3],  # root_lin_vel
+            dict(self._body_views),  # body_pose
+            key,  # key_body_pos
+            self.reference,
+            self.start_time + self.step_count * self.control_dt,  # motion_time
+            self.obs_joint_names,  # joint_names
+            self._ref_joint_index,
         )
         # One reference query for the observation's offsets and the step record's present (0,).
         if self._share_query:
@@ -323,15 +386,20 @@ class Simulator:
         obs = self.builder.build(ctx)
         policy_input = obs if self.normalizer is None else self.normalizer(obs)
         # _context sets motion_time (and key_body_pos): never None here
-        out = self.loaded.policy(policy_input, time_step=int(round(cast(float, ctx.motion_time) / self.control_dt)))
+        t = ctx.motion_time / self.control_dt  # pyright: ignore[reportOptionalOperand] (set, see above)
+        out = self.loaded.policy(policy_input, time_step=int(round(t)))
         self.builder.commit()
-        action = np.asarray(out.actions, dtype=np.float32)
+        action = out.actions
+        if type(action) is not np.ndarray or action.dtype is not _F32:
+            action = np.asarray(action, dtype=np.float32)
         self.last_action = action
-        target = self.actions(action)  # joint_names order: PD target, or torque
+        target = self.actions(action)  # joint_names order: PD target, or torque (a new array)
         if override_target is not None:
             target = override_target(target)
-        if self.cfg.clip_target_to_range:
-            target = np.minimum(np.maximum(target, self._jlo), self._jhi)  # _clip
+            if self.cfg.clip_target_to_range:
+                target = _clip(target, self._jlo, self._jhi)
+        elif self.cfg.clip_target_to_range:
+            _clip(target, self._jlo, self._jhi, out=target)  # in place
         if self.torque_control:
             tau = _clip(target * self.options.motor_strength, -self.tau_max, self.tau_max)
             if self._delay == 0:
@@ -360,47 +428,68 @@ class Simulator:
         self.last_record = rec
         return rec
 
-    def _foot_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Horizontal speed of each foot and whether it is in contact (ankle-roll origin below 6 cm:
-        it sits ~4 cm above the sole). On floats: sqrt(vx*vx + vy*vy) is _row_norms' arithmetic."""
-        m, d = self.model, self.data
-        xpos, speed, contact = self._xpos, [], []
-        for b, row in zip(self._foot_ids, self._foot_rows):
-            mujoco.mj_objectVelocity(m, d, _OBJ_BODY, b, row, 0)
-            _, _, _, vx, vy, _ = row.tolist()
-            speed.append(math.sqrt(vx * vx + vy * vy))
-            contact.append(xpos[b, 2] < 0.06)
-        return np.array(speed), np.array(contact)
+    def _step_metrics(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Horizontal speed of each foot, whether it is in contact (ankle-roll origin below 6 cm: it
+        sits ~4 cm above the sole) and the world yaw rate, after the physics step: one gather, then
+        floats. A foot's velocity is mj_objectVelocity's for the body (flg_local = 0): its spatial
+        velocity cvel, at the subtree's centre of mass, moved to the body's centre of mass by
+        v - (xipos - com) x w, the same operations in the same order; the speed is sqrt(vx*vx + vy*vy)."""
+        # the root's quaternion and body-frame angular velocity; per foot (see _foot_pieces): angular and
+        # linear velocity, centre of mass, subtree centre of mass, origin height
+        (w, x, y, z, v0, v1, v2,
+         aw0, aw1, aw2, al0, al1, ap0, ap1, ap2, ac0, ac1, ac2, a_height,
+         bw0, bw1, bw2, bl0, bl1, bp0, bp1, bp2, bc0, bc1, bc2, b_height) = self._metrics_gather().tolist()  # fmt: skip
+        # each foot: v = l - (p - c) x w, written out
+        d0, d1, d2 = ap0 - ac0, ap1 - ac1, ap2 - ac2
+        avx, avy = al0 - (d1 * aw2 - d2 * aw1), al1 - (d2 * aw0 - d0 * aw2)
+        d0, d1, d2 = bp0 - bc0, bp1 - bc1, bp2 - bc2
+        bvx, bvy = bl0 - (d1 * bw2 - d2 * bw1), bl1 - (d2 * bw0 - d0 * bw2)
+        speed = np.array([math.sqrt(avx * avx + avy * avy), math.sqrt(bvx * bvx + bvy * bvy)])
+        contact = np.array([a_height < 0.06, b_height < 0.06])
+        # _yaw_rate, written out: z of the root's body-frame angular velocity (v) rotated by its quaternion
+        t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+        return speed, contact, v2 + w * t2 + (x * t1 - y * t0)
 
     def _record(self, ctx: ObsContext, qpos, qvel, obs, action, gating, target, torque) -> StepRecord:
         ref = ctx.ref_state((0,))
-        foot_speed, foot_contact = self._foot_state()
-        q, cols = ref.joint_pos[0], self._ref_record_cols
+        foot_speed, foot_contact, yaw_rate = self._step_metrics()
+        q, pos, rot, vel, cols = (
+            ref.joint_pos,
+            ref.root_pos,
+            ref.root_quat_wxyz,
+            ref.root_lin_vel,
+            self._ref_record_cols,
+        )
+        # Positional, in the fields' order (keyword arguments cost a dict per step).
         return StepRecord(
-            time=(self.step_count - 1) * self.control_dt,
-            motion_time=cast(float, ctx.motion_time),
-            qpos=qpos,
-            qvel=qvel,
-            imu_quat=ctx.imu_quat,
-            imu_gyro=ctx.imu_gyro,
-            obs=obs,
-            action=action,
-            gating=None if gating is None else np.asarray(gating),
-            # Copies (astype copies): a view would keep the whole (prefetched, many-offset) reference query alive.
-            ref_dof_pos=q.astype(np.float64) if cols is None else q.take(cols).astype(np.float64, copy=False),
-            ref_root_pos=ref.root_pos[0].astype(np.float64),
-            ref_root_quat=ref.root_quat_wxyz[0].astype(np.float64),
-            ref_lin_vel=ref.root_lin_vel[0].astype(np.float64),
-            # z of the reference angular velocity in its heading frame: a yaw-only rotation leaves z as it is
-            ref_yaw_rate=float(ref.root_ang_vel[0, 2]),
-            ref_key_body=ref.key_body_pos[0].astype(np.float64),
-            key_body=cast(np.ndarray, ctx.key_body_pos),
-            root_lin_vel=ctx.root_lin_vel,
-            yaw_rate=_world_yaw_rate(self._qpos[3:7], self._qvel[3:6]),
-            torque=torque,
-            foot_speed=foot_speed,
-            foot_contact=foot_contact,
-            target=target,
+            (self.step_count - 1) * self.control_dt,  # time
+            ctx.motion_time,  # pyright: ignore[reportArgumentType] (motion_time: set by _context)
+            qpos,
+            qvel,
+            ctx.imu_quat,
+            ctx.imu_gyro,
+            obs,
+            action,
+            None if gating is None else np.asarray(gating),
+            # The reference's row (1, n) as float64 copies (flatten always copies; others are converted): a
+            # view would keep the whole (prefetched, many-offset) reference query alive.
+            (q.flatten() if q.dtype is _F64 else q[0].astype(np.float64))
+            if cols is None
+            else q[0].take(cols).astype(np.float64, copy=False),  # ref_dof_pos
+            pos.flatten() if pos.dtype is _F64 else pos[0].astype(np.float64),  # ref_root_pos
+            rot.flatten() if rot.dtype is _F64 else rot[0].astype(np.float64),  # ref_root_quat
+            vel.flatten() if vel.dtype is _F64 else vel[0].astype(np.float64),  # ref_lin_vel
+            # ref_yaw_rate: z of the reference angular velocity in its heading frame (a yaw-only rotation
+            # leaves z as it is), as a float
+            ref.root_ang_vel.item(0, 2),
+            ref.key_body_pos[0].astype(np.float64),  # ref_key_body
+            ctx.key_body_pos,  # pyright: ignore[reportArgumentType] (key_body: set by _context)
+            ctx.root_lin_vel,
+            yaw_rate,
+            torque,
+            foot_speed,
+            foot_contact,
+            target,
         )
 
     def _physics_steps(self, target: np.ndarray) -> np.ndarray:
@@ -437,39 +526,37 @@ class Simulator:
     def check(self, rec: StepRecord) -> str | None:
         """Why the episode must end after this step, or None."""
         o = self.options
+        kept = self._rule_for
+        if kept is None or kept[0] is not o.failure or kept[1] != o.check_tracking or kept[2] != o.max_qvel:
+            kept = self._failure_rule()
+        rule, max_qvel_sq, min_up, max_err = kept[3]
         qpos, qvel, action = self._qpos, self._qvel, rec.action
         # One dot product each clears the usual step: a sum of squares is finite only when every entry
         # is, and below max_qvel² (with room for its rounding) only when every |qvel| is below
         # max_qvel. Anything else takes the checks one by one, which give the reason.
         if not (
             qpos.dot(qpos) < math.inf
-            and qvel.dot(qvel) < o.max_qvel * abs(o.max_qvel) * (1.0 - 1e-9)
+            and qvel.dot(qvel) < max_qvel_sq
             and action.dot(action) < math.inf
             and self._warnings[_BADQACC] <= self._bad_qacc
         ):
             reason = self._diverged(rec)
             if reason is not None:
                 return reason
-        kept = self._rule_for
-        if kept is None or kept[0] is not o.failure or kept[1] != o.check_tracking:
-            kept = self._failure_rule()
-        rule, cos_tilt = kept[2]
-        pelvis_z, torso_quat = float(qpos[2]), self._xquat[self._torso]
-        tracking = rule.max_key_body_error != math.inf  # an infinite bound: no key-body error can fail it
+        root = self._check_gather().tolist()  # the root's position and quaternion, the torso's x and y
+        pelvis_z, x, y = root[2], root[7], root[8]
         # The usual step clears every bound by far: decide that on cheap math, with a margin far above
         # its rounding (1e-9 against ~1e-15), and leave anything closer to the exact rule below.
-        _, x, y, _ = torso_quat.tolist()
-        up_z = 1.0 - 2.0 * (x * x + y * y)  # tilt_angle's cosine, the same operations
-        if pelvis_z >= rule.min_pelvis_height and up_z > cos_tilt + 1e-9:
-            if not tracking:
+        if pelvis_z >= rule.min_pelvis_height and 1.0 - 2.0 * (x * x + y * y) > min_up:  # tilt_angle's cosine
+            if max_err is None:  # no tracking bound
                 return None
             if o.failure.key_body_frame == "local":
-                if _local_key_error_bound(rec, qpos) < rule.max_key_body_error - 1e-9:
+                if _local_key_error_bound(rec, root) < max_err:
                     return None
             else:
                 key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
-                return failure_reason(pelvis_z, torso_quat, key_err, rule)
-        if not tracking:
+                return failure_reason(pelvis_z, self._xquat[self._torso], key_err, rule)
+        if max_err is None:
             key_err = 0.0
         elif o.failure.key_body_frame == "local":
             robot = local_key_bodies(rec.key_body, qpos[:3], qpos[3:7])
@@ -477,7 +564,7 @@ class Simulator:
             key_err = float(_row_norms(robot - ref).mean())
         else:
             key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
-        return failure_reason(pelvis_z, torso_quat, key_err, rule)
+        return failure_reason(pelvis_z, self._xquat[self._torso], key_err, rule)
 
     def _diverged(self, rec: StepRecord) -> str | None:
         d, o = self.data, self.options
@@ -492,14 +579,18 @@ class Simulator:
         return None
 
     def _failure_rule(self) -> tuple:
-        """(failure rule, check_tracking, (the rule in force, the cosine of its tilt bound)): the
-        options' own rule, or the rule without the tracking bound when check_tracking is off. Kept
-        until the options change."""
+        """(failure rule, check_tracking, max_qvel, what check compares with): the rule in force (the
+        options' own, or without the tracking bound when check_tracking is off), max_qvel² less room
+        for its rounding, the torso's least upright cosine (the tilt bound's cosine, with a margin) and
+        the key-body error bound less a margin (None: no tracking bound). Kept until the options change."""
         o = self.options
         rule = o.failure if o.check_tracking else type(o.failure)(max_key_body_error=np.inf)
         # outside [0, pi] the cosine does not order tilts: leave every step to the exact rule
         cos_tilt = math.cos(rule.max_tilt) if 0.0 <= rule.max_tilt <= math.pi else math.inf
-        self._rule_for = (o.failure, o.check_tracking, (rule, cos_tilt))
+        # an infinite bound: no key-body error can fail it
+        max_err = None if rule.max_key_body_error == math.inf else rule.max_key_body_error - 1e-9
+        limits = (rule, o.max_qvel * abs(o.max_qvel) * (1.0 - 1e-9), cos_tilt + 1e-9, max_err)
+        self._rule_for = (o.failure, o.check_tracking, o.max_qvel, limits)
         return self._rule_for
 
     def run(self, steps: int | None = None, callback=None) -> Episode:
@@ -520,16 +611,17 @@ class Simulator:
 
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
-_OBJ_BODY = mujoco.mjtObj.mjOBJ_BODY
 
 # Small helpers for the per-step bookkeeping, where numpy's Python-level wrappers (np.clip,
 # np.linalg.norm, quat.rotate on one vector) cost more than the arithmetic. Each computes exactly
 # what the wrapper would, bit for bit.
 
 
-def _clip(x: np.ndarray, low, high) -> np.ndarray:
-    """np.clip(x, low, high)."""
-    return np.minimum(np.maximum(x, low), high)
+def _clip(x: np.ndarray, low, high, out: np.ndarray | None = None) -> np.ndarray:
+    """np.clip(x, low, high): the ufunc np.clip calls, without its wrapper."""
+    if _clip_ufunc is not None:
+        return _clip_ufunc(x, low, high, out=out)
+    return np.minimum(np.maximum(x, low, out=out), high, out=out)  # pragma: no cover - other numpy layouts
 
 
 def _row_norms(v: np.ndarray) -> np.ndarray:
@@ -537,11 +629,12 @@ def _row_norms(v: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(v * v, axis=-1))
 
 
-def _local_key_error_bound(rec: StepRecord, qpos: np.ndarray) -> float:
+def _local_key_error_bound(rec: StepRecord, root: list[float]) -> float:
     """An upper bound, to ~1e-15 m, of the mean key-body error as the failure rule measures it (each
     side relative to its root, in its heading frame): the root mean square of the same distances,
-    with the reference side turned onto the robot's heading. On floats: a few dozen of them."""
-    x0, x1, x2, w, x, y, z = qpos[:7].tolist()
+    with the reference side turned onto the robot's heading. `root`: the robot root's position and
+    quaternion (qpos[:7]) as floats. On floats: a few dozen of them (a few numpy calls cost more)."""
+    x0, x1, x2, w, x, y, z = root[:7]
     g0, g1, g2 = rec.ref_root_pos.tolist()
     gw, gx, gy, gz = rec.ref_root_quat.tolist()
     turn = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) - math.atan2(
@@ -550,18 +643,70 @@ def _local_key_error_bound(rec: StepRecord, qpos: np.ndarray) -> float:
     c, s = math.cos(turn), math.sin(turn)
     # robot key - root - R (ref key - ref root) = robot key - R ref key - (root - R ref root)
     h0, h1, h2 = x0 - (c * g0 - s * g1), x1 - (s * g0 + c * g1), x2 - g2
-    r, g = rec.key_body.ravel().tolist(), rec.ref_key_body.ravel().tolist()
+    robot, ref = rec.key_body.tolist(), rec.ref_key_body.tolist()
     total = 0.0
-    for i in range(0, len(r), 3):
-        a, b = g[i], g[i + 1]
-        d0, d1, d2 = r[i] - (c * a - s * b) - h0, r[i + 1] - (s * a + c * b) - h1, r[i + 2] - g[i + 2] - h2
+    for (r0, r1, r2), (a, b, gz) in zip(robot, ref):
+        d0, d1, d2 = r0 - (c * a - s * b) - h0, r1 - (s * a + c * b) - h1, r2 - gz - h2
         total += d0 * d0 + d1 * d1 + d2 * d2
-    return math.sqrt(total / (len(r) // 3))
+    return math.sqrt(total / len(robot))
+
+
+def _yaw_rate(w: float, x: float, y: float, z: float, v0: float, v1: float, v2: float) -> float:
+    """z of quat.rotate((w, x, y, z), v), on floats: v + w t + u x t with t = 2 u x v."""
+    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+    return v2 + w * t2 + (x * t1 - y * t0)
 
 
 def _world_yaw_rate(q: np.ndarray, body_rate: np.ndarray) -> float:
     """z of quat.rotate(q, body_rate): the free joint's body-frame angular velocity in the world, on floats."""
-    w, x, y, z = q.tolist()
-    v0, v1, v2 = body_rate.tolist()
-    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)  # t = 2 u x v
-    return v2 + w * t2 + (x * t1 - y * t0)  # v + w t + u x t
+    return _yaw_rate(*q.tolist(), *body_rate.tolist())
+
+
+def _foot_pieces(d: mujoco.MjData, body: int, root: int) -> list[tuple[np.ndarray, Sequence[int]]]:
+    """What _step_metrics reads of one foot: its spatial velocity (angular, then x and y of linear),
+    its centre of mass, the centre of mass of its subtree's root and the height of its origin."""
+    return [
+        (d.cvel, range(6 * body, 6 * body + 5)),
+        (d.xipos, range(3 * body, 3 * body + 3)),
+        (d.subtree_com, range(3 * root, 3 * root + 3)),
+        (d.xpos, [3 * body + 2]),
+    ]
+
+
+def _parts(pieces: Sequence[tuple[np.ndarray, Sequence[int]]]) -> list[slice]:
+    """Where each piece's entries sit in what _gather reads."""
+    ends = np.cumsum([len(i) for _, i in pieces]).tolist()
+    return [slice(end - len(i), end) for end, (_, i) in zip(ends, pieces)]
+
+
+def _gather(
+    data: mujoco.MjData, pieces: Sequence[tuple[np.ndarray, Sequence[int]]], out: np.ndarray | None = None
+) -> Callable[[], np.ndarray]:
+    """A function reading entries scattered over several of `data`'s arrays (each piece: an array and
+    flat indices into it) with one `take`, into a new array (or into `out`, which it returns). MuJoCo
+    keeps every array of mjData in one buffer (MjData.nbuffer bytes) whose place never changes, so
+    one flat read-only view spanning the arrays involved, indexed at each entry's own address, reads
+    them all at once; it only ever reads those entries. Pieces that are not C-contiguous float64
+    arrays, or that span more than that buffer, are read one by one (the same values)."""
+    index = [np.asarray(i, dtype=np.intp) for _, i in pieces]
+    arrays = [a for a, _ in pieces]
+    addresses = [a.__array_interface__["data"][0] for a in arrays]
+    low = min(addresses)
+    span = max(adr + a.nbytes for adr, a in zip(addresses, arrays)) - low
+    if span > data.nbuffer or not all(
+        a.dtype == np.float64 and a.flags.c_contiguous and (adr - low) % 8 == 0 for a, adr in zip(arrays, addresses)
+    ):
+
+        def one_by_one() -> np.ndarray:
+            values = np.concatenate([a.take(i) for a, i in zip(arrays, index)])
+            if out is None:
+                return values
+            out[...] = values
+            return out
+
+        return one_by_one
+    first = arrays[addresses.index(low)].reshape(-1)
+    view = np.lib.stride_tricks.as_strided(first, shape=(span // 8,), strides=(8,), writeable=False)
+    at = np.concatenate([(adr - low) // 8 + i for adr, i in zip(addresses, index)])
+    # called from C: no Python frame per read
+    return functools.partial(view.take, at) if out is None else functools.partial(view.take, at, None, out)
