@@ -31,7 +31,7 @@ import json
 import operator
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import cast
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -168,40 +168,37 @@ _FLOATS = (np.dtype(np.float32), np.dtype(np.float64))
 _concatenate = getattr(np.concatenate, "_implementation", np.concatenate)
 
 
-def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray) -> Writer:
-    """Evaluate `ts` (at `offsets` for a reference term) and write it into `dst`, a view of the output.
+class _TermParts(NamedTuple):
+    """What a term's value is made of: its function and params, then components, clip and scale."""
 
-    The spec defines a value as float64: the term's output, its `components`, clipped to `clip`,
-    times `scale`, then stored as float32. This does exactly that arithmetic, skipping only what
-    cannot change a bit: upcasting float32 before a multiplication (numpy upcasts float32 * float64
-    itself) and a scale of 1.
-    """
-    fn = TERMS[ts.term].fn
+    fn: Callable
+    params: dict
+    comps: np.ndarray | None
+    scale: np.ndarray | None  # None: 1
+    lo: np.float64 | None  # clip bounds, float64: a float32 term (last_action) is clipped as the
+    hi: np.float64  # float64 value the spec defines; hi is read only where lo is set
+
+    @property
+    def plain(self) -> bool:
+        return self.comps is None and self.lo is None and self.scale is None
+
+
+def _term_parts(ts: TermSpec, offsets: tuple[int, ...] | None) -> _TermParts:
     params = dict(ts.params)
-    comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
-    scale = (
-        None
-        if np.ndim(ts.scale) == 0 and float(cast(float, ts.scale)) == 1.0
-        else np.asarray(ts.scale, dtype=np.float64)
-    )
-    # float64 bounds: a float32 term (last_action) is clipped as the float64 value the spec defines
-    lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
-    hi = cast(np.float64, hi)  # read only where lo is set, and then it is too
-    shape = dst.shape
     if offsets is not None:
         params["offsets"] = offsets
+    scale = None if np.ndim(ts.scale) == 0 and float(cast(float, ts.scale)) == 1.0 else np.asarray(ts.scale, np.float64)
+    lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
+    comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
+    return _TermParts(TERMS[ts.term].fn, params, comps, scale, lo, cast(np.float64, hi))
 
-    if comps is None and lo is None and scale is None:
-        # The common plain term: its value as it is (one call per step, so no per-call branching).
-        def write(ctx: ObsContext) -> None:
-            v = fn(ctx, **params)
-            if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
-                v = np.asarray(v, dtype=np.float64)
-            dst[...] = v if v.shape == shape else v.reshape(shape)
 
-        return write
+def _full_value(parts: _TermParts) -> Callable[[ObsContext], np.ndarray]:
+    """The term's value as the spec defines it: output (as float64 unless a float array), its
+    components, clipped, times scale."""
+    fn, params, comps, scale, lo, hi = parts
 
-    def write(ctx: ObsContext) -> None:
+    def value(ctx: ObsContext) -> np.ndarray:
         v = fn(ctx, **params)
         if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
             v = np.asarray(v, dtype=np.float64)
@@ -211,46 +208,53 @@ def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray)
             v = np.minimum(np.maximum(v, lo), hi)  # np.clip, minus its wrapper
         if scale is not None:
             v = v * scale
+        return v
+
+    return value
+
+
+def _term_writer(ts: TermSpec, offsets: tuple[int, ...] | None, dst: np.ndarray) -> Writer:
+    """Evaluate `ts` (at `offsets` for a reference term) and write it into `dst`, a view of the output.
+
+    The spec defines a value as float64: the term's output, its `components`, clipped to `clip`,
+    times `scale`, then stored as float32. This does exactly that arithmetic, skipping only what
+    cannot change a bit: upcasting float32 before a multiplication (numpy upcasts float32 * float64
+    itself) and a scale of 1.
+    """
+    parts = _term_parts(ts, offsets)
+    shape = dst.shape
+    if parts.plain:
+        fn, params = parts.fn, parts.params
+
+        # The common plain term: its value as it is (one call per step, so no per-call branching).
+        def write(ctx: ObsContext) -> None:
+            v = fn(ctx, **params)
+            if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
+                v = np.asarray(v, dtype=np.float64)
+            dst[...] = v if v.shape == shape else v.reshape(shape)
+
+        return write
+    value = _full_value(parts)
+
+    def write_full(ctx: ObsContext) -> None:
+        v = value(ctx)
         dst[...] = v if v.shape == shape else v.reshape(shape)
 
-    return write
+    return write_full
 
 
 def _term_value(ts: TermSpec, offsets: tuple[int, ...] | None) -> Callable[[ObsContext], np.ndarray]:
     """`_term_writer`'s value for a spec built by one concatenation (which flattens each value and
     stores it as float32, rounding as the writer's store does): the same arithmetic."""
-    fn = TERMS[ts.term].fn
-    params = dict(ts.params)
-    comps = None if ts.components is None else np.array(ts.components, dtype=np.intp)
-    scale = (
-        None
-        if np.ndim(ts.scale) == 0 and float(cast(float, ts.scale)) == 1.0
-        else np.asarray(ts.scale, dtype=np.float64)
-    )
-    lo, hi = (None, None) if ts.clip is None else (np.float64(ts.clip[0]), np.float64(ts.clip[1]))
-    hi = cast(np.float64, hi)  # read only where lo is set, and then it is too
-    if offsets is not None:
-        params["offsets"] = offsets
-    if comps is None and lo is None and scale is None:
-        # The term's output as it is. The concatenation converts what is not a float array as the
-        # writer does (any value float64 holds exactly rounds to the same float32 either way).
-        if not params and TERMS[ts.term].context_field:  # read the field from C: no Python call
-            return operator.attrgetter(TERMS[ts.term].context_field)
-        return fn if _all_defaults(fn, params) else functools.partial(fn, **params)
-
-    def value(ctx: ObsContext) -> np.ndarray:
-        v = fn(ctx, **params)
-        if not (isinstance(v, np.ndarray) and v.dtype in _FLOATS):
-            v = np.asarray(v, dtype=np.float64)
-        if comps is not None:
-            v = v.take(comps, axis=-1)
-        if lo is not None:
-            v = np.minimum(np.maximum(v, lo), hi)
-        if scale is not None:
-            v = v * scale
-        return v
-
-    return value
+    parts = _term_parts(ts, offsets)
+    if not parts.plain:
+        return _full_value(parts)
+    # The term's output as it is. The concatenation converts what is not a float array as the
+    # writer does (any value float64 holds exactly rounds to the same float32 either way).
+    if not parts.params and TERMS[ts.term].context_field:  # read the field from C: no Python call
+        return operator.attrgetter(TERMS[ts.term].context_field)
+    fn, params = parts.fn, parts.params
+    return fn if _all_defaults(fn, params) else functools.partial(fn, **params)
 
 
 def _all_defaults(fn: Callable, params: dict) -> bool:

@@ -331,14 +331,19 @@ def motion_time_left(ctx: ObsContext, offsets=(0,)) -> np.ndarray:
     return (ctx.reference_duration() - ctx.ref_clip_times(offsets))[:, None]
 
 
+def _anchor_frame(ctx: ObsContext, body: str, frame: str) -> tuple[np.ndarray, np.ndarray]:
+    """The robot body's position and its frame's orientation: robot_body and _frame_quat in one call,
+    the sensed pose first (this runs every step)."""
+    pos, q = ctx.body_pose.get(body) or ctx.robot_body(body)
+    return pos, quat.yaw_quat(q) if frame == HEADING else q
+
+
 @term("reference", 3, "reference position of `body` (default torso_link) relative to the robot's same body, in "
       "its frame (`frame` = body) or heading frame (`frame` = heading), m; body = pelvis: the reference root",
       aka="BeyondMimic `motion_anchor_pos_b`", choices=FRAMES, bodies=_body)  # fmt: skip
 def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", frame: str = "body") -> np.ndarray:
     ref_pos, _ = ctx.ref_body_pose(body, offsets)
-    # robot_body and _frame_quat, without their calls (this runs every step)
-    pos, q = ctx.body_pose.get(body) or ctx.robot_body(body)
-    q = quat.yaw_quat(q) if frame == HEADING else q
+    pos, q = _anchor_frame(ctx, body, frame)
     if (
         ref_pos.shape == (1, 3)
         and pos.shape == (3,)
@@ -363,9 +368,7 @@ def motion_anchor_pos_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link",
       aka="BeyondMimic `motion_anchor_ori_b`", choices=FRAMES, bodies=_body)  # fmt: skip
 def motion_anchor_ori_b(ctx: ObsContext, offsets=(0,), body: str = "torso_link", frame: str = "body") -> np.ndarray:
     _, ref_q = ctx.ref_body_pose(body, offsets)
-    # robot_body and _frame_quat, without their calls (this runs every step)
-    _, q = ctx.body_pose.get(body) or ctx.robot_body(body)
-    q = quat.yaw_quat(q) if frame == HEADING else q
+    _, q = _anchor_frame(ctx, body, frame)
     if ref_q.shape == (1, 4) and q.shape == (4,) and ref_q.dtype == q.dtype == _F64:
         # One offset (the usual case): relative_rot6d's float path, written out, as (1, 6): the product
         # conj(q)·ref_q, then the first two columns of its rotation matrix, the same operations.
