@@ -7,7 +7,8 @@ Per step, over the 9 key bodies and the joints:
   E_vel (m/s)      L2 norm of the root linear-velocity difference, each in its own heading frame;
   E_yaw_vel (rad/s) absolute difference of root yaw rates;
   global MPKPE (mm) mean L2 distance of key bodies in the world frame (PHC-style).
-A clip fails when the robot falls (pelvis below 0.3 m or torso tilt beyond 60 deg) or the mean
+A clip fails when the robot falls (pelvis below 0.3 m, or torso tilt beyond 60 deg and beyond the
+reference torso's own tilt by 20 deg, so following a bow or a pick-up is no fall) or the mean
 key-body error exceeds 0.5 m — measured as E_mpkpe is (root-relative, heading frame) by default,
 or in the world frame (`key_body_frame="global"`, stricter: it also counts drift of the whole
 body, which a policy without global position input cannot observe); completion is the fraction of
@@ -17,6 +18,7 @@ the clip tracked before failure.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -105,6 +107,9 @@ def step_errors_by_body(
 class FailureRule:
     min_pelvis_height: float = 0.3  # m
     max_tilt: float = np.deg2rad(60.0)  # rad, torso tilt from vertical
+    # ...and beyond the reference torso's own tilt by this much (rad): where the reference bends over
+    # (a bow, picking something up), tilting with it is tracking, not falling.
+    tilt_over_reference: float = np.deg2rad(20.0)
     max_key_body_error: float = 0.5  # m, mean key-body distance...
     key_body_frame: str = "local"  # ...as E_mpkpe measures it ("local") or in the world ("global")
 
@@ -123,13 +128,25 @@ def tilt_angle(body_quat: np.ndarray) -> np.ndarray:
     return np.arccos(np.minimum(np.maximum(up_z, -1.0), 1.0))
 
 
-def failure_reason(pelvis_z: float, torso_quat: np.ndarray, key_err_m: float, rule: FailureRule) -> str | None:
+def failure_reason(pelvis_z: float, torso_quat: np.ndarray, key_err_m: float, rule: FailureRule,
+                   ref_torso_quat: Callable[[], np.ndarray | None] | None = None) -> str | None:  # fmt: skip
+    """Why this step fails the clip, or None. `ref_torso_quat` gives the reference torso's
+    orientation now (asked for only when the robot's torso is past max_tilt; None: not known)."""
     if not math.isfinite(pelvis_z):
         return "diverged"
     if pelvis_z < rule.min_pelvis_height:
         return f"fall: pelvis below {rule.min_pelvis_height:.2f} m"
-    if float(tilt_angle(torso_quat)) > rule.max_tilt:
-        return f"fall: torso tilt beyond {np.rad2deg(rule.max_tilt):.0f} deg"
+    tilt = float(tilt_angle(torso_quat))
+    if tilt > rule.max_tilt:
+        ref_q = None if ref_torso_quat is None else ref_torso_quat()
+        if ref_q is None:
+            return f"fall: torso tilt beyond {np.rad2deg(rule.max_tilt):.0f} deg"
+        bound = float(tilt_angle(ref_q)) + rule.tilt_over_reference
+        if tilt > bound:
+            if bound <= rule.max_tilt:
+                return f"fall: torso tilt beyond {np.rad2deg(rule.max_tilt):.0f} deg"
+            return (f"fall: torso tilt beyond {np.rad2deg(bound):.0f} deg (the reference's own "
+                    f"{np.rad2deg(bound - rule.tilt_over_reference):.0f} + {np.rad2deg(rule.tilt_over_reference):.0f})")  # fmt: skip
     if key_err_m > rule.max_key_body_error:
         return f"tracking: mean key-body error above {rule.max_key_body_error:.2f} m"
     return None

@@ -177,7 +177,8 @@ class PlainSimulator(Simulator):
         else:
             key_err = float(np.linalg.norm(rec.key_body - rec.ref_key_body, axis=-1).mean())
         rule = o.failure if o.check_tracking else type(o.failure)(max_key_body_error=np.inf)
-        return failure_reason(float(d.qpos[2]), d.xquat[self._torso], key_err, rule)
+        ref_torso = lambda: self.reference.body_pose("torso_link", np.array([rec.motion_time]))[1][0]  # noqa: E731
+        return failure_reason(float(d.qpos[2]), d.xquat[self._torso], key_err, rule, ref_torso)
 
 
 # --- comparing the two ----------------------------------------------------------------------------

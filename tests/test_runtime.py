@@ -339,3 +339,40 @@ def test_eval_takes_one_split_of_a_manifest_and_retargets_its_human_clips(tmp_pa
     assert g1.name == "human_walk" and g1.fps == 50.0 and g1.meta["retargeted_from"] == "walk.bvh"
     assert len(expand_motions([manifest], None, str(out))) == 3
     assert [n for _, n in expand_named([manifest], "train", str(out))] == ["a", "human_walk"]
+
+
+def test_tilt_with_a_bending_reference_is_tracking_not_a_fall():
+    from gmt_play.metrics import FailureRule, failure_reason
+
+    def pitched(deg):
+        return quat.from_euler_xyz(0.0, np.deg2rad(deg), 0.0)
+
+    rule = FailureRule()
+    assert failure_reason(0.7, pitched(70), 0.0, rule) == "fall: torso tilt beyond 60 deg"  # no reference known
+    assert failure_reason(0.7, pitched(70), 0.0, rule, lambda: pitched(5)) == "fall: torso tilt beyond 60 deg"
+    assert failure_reason(0.7, pitched(70), 0.0, rule, lambda: pitched(80)) is None  # bending with it
+    assert failure_reason(0.7, pitched(105), 0.0, rule, lambda: pitched(80)) == (
+        "fall: torso tilt beyond 100 deg (the reference's own 80 + 20)"
+    )
+    asked = []
+    assert failure_reason(0.7, pitched(30), 0.0, rule, lambda: asked.append(1)) is None and not asked  # lazy
+
+    import mujoco
+
+    from gmt_play.motion import Motion
+    from gmt_play.robot import get_preset
+
+    # In the loop: a reference bent 75 deg forward from its first frame is not a fall at step 1.
+    n = 151
+    default = get_preset("gmt").array("default_pos")
+    bent = Motion(50.0, np.tile([0.0, 0.0, 0.6], (n, 1)), np.tile(pitched(75), (n, 1)), np.tile(default, (n, 1)))
+    sim = gmt_sim(lambda obs, t: np.zeros(23), motion=bent, check_tracking=False)
+    sim.reset()
+    rec = sim.step()
+    assert sim.check(rec) is None
+    upright = gmt_sim(lambda obs, t: np.zeros(23), motion=standing_motion(), check_tracking=False)
+    upright.reset()
+    upright.data.qpos[3:7] = pitched(75)  # the robot tilted, its reference upright: a fall
+    mujoco.mj_forward(upright.model, upright.data)
+    rec = upright.step()
+    assert upright.check(rec) == "fall: torso tilt beyond 60 deg"

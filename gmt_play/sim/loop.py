@@ -564,7 +564,16 @@ class Simulator:
             key_err = float(_row_norms(robot - ref).mean())
         else:
             key_err = float(_row_norms(rec.key_body - rec.ref_key_body).mean())
-        return failure_reason(pelvis_z, self._xquat[self._torso], key_err, rule)
+        return failure_reason(pelvis_z, self._xquat[self._torso], key_err, rule, lambda: self._ref_torso_quat(rec))
+
+    def _ref_torso_quat(self, rec: StepRecord) -> np.ndarray | None:
+        """The reference torso's orientation at the record's motion time (None: the reference has no
+        body poses): asked for only when the robot's torso is past the tilt bound."""
+        pose = getattr(self.reference, "body_pose", None)
+        try:
+            return None if pose is None else pose("torso_link", np.array([rec.motion_time]))[1][0]
+        except ValueError:  # a baked reference without the torso among its bodies
+            return None
 
     def _diverged(self, rec: StepRecord) -> str | None:
         d, o = self.data, self.options
