@@ -143,7 +143,8 @@ def test_cli_view_serves_a_native_file_and_stops_on_ctrl_c(tmp_path, robot23):
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "gmt_play.cli"]
     proc = subprocess.Popen(
         [*cmd, "view", str(path), "--port", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, "NO_COLOR": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "NO_COLOR": "1", "PYTHONFAULTHANDLER": "1"},  # SIGABRT prints every thread
     )  # fmt: skip
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
@@ -161,7 +162,15 @@ def test_cli_view_serves_a_native_file_and_stops_on_ctrl_c(tmp_path, robot23):
         _wait_http_ok(f"http://127.0.0.1:{port}", alive)
         proc.send_signal(signal.SIGINT)
         t0 = time.monotonic()
-        proc.wait(timeout=120)  # seconds when idle, much longer on a loaded machine; never is the failure
+        try:
+            proc.wait(timeout=120)  # seconds when idle, much longer on a loaded machine; never is the failure
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # the stacks of a viewer that did not stop, for the report
+            proc.wait(timeout=30)
+            time.sleep(0.5)
+            while not lines.empty():
+                out += lines.get()
+            raise AssertionError(f"gmt-play view did not stop within 120 s of Ctrl-C:\n{out}") from None
         print(f"stopped {time.monotonic() - t0:.1f} s after Ctrl-C")
         time.sleep(0.1)  # let the reader drain
         while not lines.empty():

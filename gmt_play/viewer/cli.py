@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import threading
 
 from gmt_play.robot.cli import add_robot_args
 
@@ -30,4 +33,10 @@ def _view(args: argparse.Namespace) -> int:
     motions = [load_motion(path, fps=args.fps) for path in args.paths]
     robot = load_robot(args.variant, args.robot_xml, ModelOptions(variant=args.variant, meshes=args.meshes))
     MotionViewer(motions, robot, host=args.host, port=args.port).serve_forever()
+    # A server thread that outlived the bounded stop must not keep the process up after Ctrl-C.
+    lingering = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if lingering:
+        print(f"gmt-play view: stopped ({len(lingering)} server thread(s) still closing)", flush=True)
+        sys.stderr.flush()
+        os._exit(0)
     return 0
