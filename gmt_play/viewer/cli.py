@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import threading
 
@@ -32,6 +33,8 @@ def _view(args: argparse.Namespace) -> int:
 
     motions = [load_motion(path, fps=args.fps) for path in args.paths]
     robot = load_robot(args.variant, args.robot_xml, ModelOptions(variant=args.variant, meshes=args.meshes))
+    # Ctrl-C stops the viewer even where SIGINT was inherited ignored (a script's background job).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     MotionViewer(motions, robot, host=args.host, port=args.port).serve_forever()
     # A server thread that outlived the bounded stop must not keep the process up after Ctrl-C.
     lingering = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
