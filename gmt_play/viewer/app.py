@@ -21,7 +21,6 @@ from gmt_play.motion.motion import Motion, sample, to_dof
 from gmt_play.robot.robot import Robot
 
 TICK_HZ = 50.0
-STOP_TIMEOUT_S = 5.0  # the most `stop()` waits for viser's server to shut down
 KEY_BODY_RADIUS = 0.035
 KEY_BODY_COLOR = (255, 110, 20)
 CAMERA_OFFSET = np.array([2.0, -1.1, 0.35])  # initial camera position relative to the pelvis
@@ -280,11 +279,7 @@ class MotionViewer:
             self._thread.join(timeout=5.0)
         if not self._server_stopped:
             self._server_stopped = True
-            # viser's stop waits for its server thread, which can wait on a client's open connection:
-            # bounded, so that a Ctrl-C always ends the viewer.
-            stopper = threading.Thread(target=self.server.stop, name="gmt-play-view-stop", daemon=True)
-            stopper.start()
-            stopper.join(timeout=STOP_TIMEOUT_S)
+            self.server.stop()
 
     def serve_forever(self) -> None:
         """Start, block until Ctrl-C, stop."""

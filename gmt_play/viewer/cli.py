@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import os
 import signal
-import sys
-import threading
 
 from gmt_play.robot.cli import add_robot_args
 
@@ -36,10 +33,4 @@ def _view(args: argparse.Namespace) -> int:
     # Ctrl-C stops the viewer even where SIGINT was inherited ignored (a script's background job).
     signal.signal(signal.SIGINT, signal.default_int_handler)
     MotionViewer(motions, robot, host=args.host, port=args.port).serve_forever()
-    # A server thread that outlived the bounded stop must not keep the process up after Ctrl-C.
-    lingering = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
-    if lingering:
-        print(f"gmt-play view: stopped ({len(lingering)} server thread(s) still closing)", flush=True)
-        sys.stderr.flush()
-        os._exit(0)
     return 0
