@@ -8,8 +8,10 @@ import sys
 from pathlib import Path
 
 
-def _rows(run_dir: Path) -> list[dict]:
-    rows = list(csv.DictReader(open(run_dir / "progress.csv")))
+def progress_rows(run_dir: Path) -> list[dict]:
+    """The rows of `run_dir`/progress.csv, one per sample count: a run resumed from a checkpoint logs
+    again the iterations after it, and the last of each is the one the run went on from."""
+    rows = list({r["samples"]: r for r in csv.DictReader(open(run_dir / "progress.csv"))}.values())
     if not rows:
         raise ValueError(f"{run_dir}/progress.csv has no rows yet")
     return rows
@@ -28,7 +30,7 @@ def plot_run(run_dir: str | Path, out: str | Path | None = None) -> Path:
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    rows = _rows(run_dir)
+    rows = progress_rows(run_dir)
 
     def series(key):
         return _series(rows, key)
@@ -105,7 +107,7 @@ def plot_holdout(run_dir: str | Path, out: str | Path) -> Path:
     for label, folder in stages:
         if not (folder / "progress.csv").exists():
             continue
-        rows = _rows(folder)
+        rows = progress_rows(folder)
         for ax, key in zip(axes, ("eval/completion", "eval/E_mpjpe")):
             ax.plot(*_series(rows, key), "o-", ms=3, lw=1, label=label)
     axes[0].set_title("held-out clips: mean completion")
@@ -135,7 +137,7 @@ def plot_compare(run_dirs: list[str | Path], out: str | Path, keys: tuple[str, .
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False)
     axes = axes[0]
     for run in map(Path, run_dirs):
-        rows = _rows(run)
+        rows = progress_rows(run)
         for ax, key in zip(axes, keys):
             ax.plot(*_series(rows, key), lw=1, label=run.name)
     for ax, key in zip(axes, keys):

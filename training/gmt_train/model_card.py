@@ -4,7 +4,6 @@ be measured (known failure modes seen in the viewer, caveats) comes from a notes
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import platform
@@ -32,9 +31,9 @@ class CardGoals:
 def run_summary(progress_csv: Path, upto: int | None = None) -> dict:
     """Samples, iterations and summed iteration wall time (collect + update) of one run's CSV, up to
     `upto` samples (the checkpoint a student was distilled from) when given."""
-    rows = list(csv.DictReader(open(progress_csv)))
-    # A run resumed from a checkpoint repeats the iterations logged after it: keep the last of each.
-    rows = list({r["samples"]: r for r in rows}.values())
+    from gmt_train.curves import progress_rows
+
+    rows = progress_rows(Path(progress_csv).parent)
     if upto is not None:
         rows = [r for r in rows if int(float(r["samples"])) <= upto]
     if not rows:
@@ -296,7 +295,7 @@ def write_card(run_dir: Path, report_path: Path, policy: Path, out: Path, notes:
 
 def learning_curves(run_dir: Path, card: Path) -> str:
     """The held-out curves as `<card>.curves.png` beside the card, and their points as a table."""
-    from gmt_train.curves import _rows, plot_holdout
+    from gmt_train.curves import plot_holdout, progress_rows
 
     png = plot_holdout(run_dir, Path(card).with_suffix(".curves.png"))
     lines = [f"![held-out completion and E_mpjpe against samples]({png.name})\n",
@@ -306,9 +305,9 @@ def learning_curves(run_dir: Path, card: Path) -> str:
     for label, folder in (("teacher", run_dir), ("student", run_dir / "student")):
         if not (folder / "progress.csv").exists():
             continue
-        # A resumed run logs again the iterations after its checkpoint: keep the last of each.
-        rows = {r["samples"]: r for r in _rows(folder) if r.get("eval/completion") not in (None, "")}.values()
-        for r in rows:
+        for r in progress_rows(folder):
+            if r.get("eval/completion") in (None, ""):
+                continue
             lines.append(f"| {label} | {float(r['samples']) / 1e6:.2f} | {float(r['eval/completion']):.2f} | "
                          f"{float(r['eval/success']):.2f} | {float(r['eval/E_mpjpe']):.3f} | "
                          f"{float(r['eval/E_mpkpe']):.0f} |")  # fmt: skip
