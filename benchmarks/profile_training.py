@@ -6,7 +6,7 @@ including waits on MuJoCo's rollout threads), then attributes each sample to one
 innermost frame that names one. Evaluation and checkpointing run once each in the profile and are
 reported per event and amortised over their default intervals (`eval_every`, `checkpoint_every`).
 
-    python benchmarks/profile_training.py [--stage teacher|student|both] [--iterations 6] [--json]
+    python benchmarks/profile_training.py [--stage teacher|student|both] [--iterations 6] [--envs N] [--json]
 
 Needs py-spy (`pip install py-spy`). Tables go to stderr, `--json` prints pure JSON on stdout.
 """
@@ -77,12 +77,14 @@ def categorise(stack: str) -> str:
     return PARTS[context][-1][0]
 
 
-def _worker(stage: str, iterations: int, out: str) -> None:
+def _worker(stage: str, iterations: int, out: str, envs: int | None = None) -> None:
     """The profiled process: a fresh run, one evaluation and one checkpoint included."""
     from gmt_train.run_config import run_config_from_dict
     from gmt_train.teacher import train_teacher
 
-    base = {"name": "profile", "out_dir": out, "total_samples": 10**9, "holdout": ["wave"]}
+    base: dict = {"name": "profile", "out_dir": out, "total_samples": 10**9, "holdout": ["wave"]}
+    if envs:
+        base["env"] = {"num_envs": envs}
     if stage == "teacher":
         cfg = run_config_from_dict({**base, "eval_every": iterations, "checkpoint_every": iterations}, "profile")
         train_teacher(cfg, resume=False, max_iterations=iterations, quiet=True)
@@ -97,11 +99,12 @@ def _worker(stage: str, iterations: int, out: str) -> None:
                       quiet=True)  # fmt: skip
 
 
-def profile(stage: str, iterations: int, rate: int) -> dict:
+def profile(stage: str, iterations: int, rate: int, envs: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "raw.txt"
         cmd = ["py-spy", "record", "--idle", "--format", "raw", "-r", str(rate), "-o", str(raw), "--",
-               sys.executable, __file__, "--worker", stage, "--iterations", str(iterations), "--out", tmp]  # fmt: skip
+               sys.executable, __file__, "--worker", stage, "--iterations", str(iterations), "--out", tmp,
+               *(["--envs", str(envs)] if envs else [])]  # fmt: skip
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                        env={**os.environ, "PYTHONPATH": str(REPO / "training")})  # fmt: skip
         counts: Counter[str] = Counter()
@@ -134,18 +137,19 @@ def main() -> None:
     ap.add_argument("--stage", choices=["teacher", "student", "both"], default="both")
     ap.add_argument("--iterations", type=int, default=6)
     ap.add_argument("--rate", type=int, default=100, help="py-spy samples per second")
+    ap.add_argument("--envs", type=int, default=None, help="environments (default: the run config's, 256)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
-        _worker(args.worker, args.iterations, args.out)
+        _worker(args.worker, args.iterations, args.out, args.envs)
         return
     stages = ["teacher", "student"] if args.stage == "both" else [args.stage]
     results = []
     for s in stages:
         print(f"profiling {s}: {args.iterations} iterations under py-spy ...", file=sys.stderr, flush=True)
-        results.append(profile(s, args.iterations, args.rate))
+        results.append(profile(s, args.iterations, args.rate, args.envs))
     for r in results:
         print(f"\n{r['stage']}: {r['seconds_per_iteration']:.2f} s per iteration "
               f"(evaluation {r['per_event_s']['evaluation']:.1f} s per event, checkpoint "

@@ -1,6 +1,8 @@
 """Human motion uploaded in a real browser, as a user does it: the page shows progress while the file
 is retargeted, shows the retarget report beside the clip, and the shipped policy tracks the clip in
-the session's simulation. `gmt-play serve` runs on its built-in defaults (the shipped policies)."""
+the session's simulation. `gmt-play serve` runs on its built-in defaults (the shipped policies).
+The page's flow is checked with one made file and one real one; every human format's upload and play
+through the API is tests/test_playground_uploads.py's."""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from browser_helpers import BROWSER_MARKS, POLL_MS, REPO, chromium, motion_id, p
 from conftest import SHARED
 
 from gmt_play.motion.formats.native import read_native
-from gmt_play.retarget.synthetic_human import humanml3d_bytes, mdm_results_bytes
+from gmt_play.retarget.synthetic_human import humanml3d_bytes
 
 pytestmark = BROWSER_MARKS
 
@@ -48,13 +50,8 @@ def served(tmp_path_factory):
 def _files() -> list:
     made = [
         pytest.param("walk_joints.npy", lambda: humanml3d_bytes(_walk(4.0)), "walk_joints", True, id="humanml3d"),
-        pytest.param("results.npy", lambda: mdm_results_bytes(_walk(4.0)), "results", True, id="mdm-made"),
     ]
-    shared = [
-        ("data/human/mdm/toolbox_results.npy", "toolbox_results"),
-        ("data/human/bvh_cmu/131_01.bvh", "131_01"),
-        ("data/human/bvh_cmu/scaled_131_01.bvh", "scaled_131_01"),
-    ]
+    shared = [("data/human/bvh_cmu/131_01.bvh", "131_01")]
     for rel, name in shared:
         path = SHARED / rel
         marks = [] if path.exists() else [pytest.mark.skip(reason=f"reference data {path} is absent")]

@@ -66,7 +66,7 @@ def test_learner_benchmark_prints_json_for_teacher_and_student():
     [
         ["benchmarks/bench_motion.py", "--envs", "64", "--repeats", "2"],
         ["benchmarks/bench_retarget.py", "--repeats", "1"],
-        ["benchmarks/bench_sim.py", "--steps", "50"],
+        ["benchmarks/bench_sim.py", "--steps", "50", "--repeats", "3"],
         ["benchmarks/bench_playground.py", "--seconds", "2"],
         ["benchmarks/bench_upload.py", "--seconds", "3"],
         ["benchmarks/bench_hostile.py", "--no-faults"],
@@ -83,7 +83,7 @@ def test_training_profile_prints_json():
         pytest.skip("py-spy is not installed (pip install py-spy)")
     env_path = f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}"
     os.environ["PATH"] = env_path
-    rows = _json_of([sys.executable, "benchmarks/profile_training.py", "--iterations", "2", "--json"])
+    rows = _json_of([sys.executable, "benchmarks/profile_training.py", "--iterations", "2", "--envs", "16", "--json"])
     assert {r["stage"] for r in rows} == {"teacher", "student"}
     for r in rows:
         assert abs(sum(c["share"] for c in r["categories"].values()) - 1) < 1e-6

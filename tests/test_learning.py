@@ -64,6 +64,25 @@ def test_resume_continues_from_the_checkpoint(trained, capsys):
 
 
 @pytest.mark.slow
+def test_a_run_continues_from_another_runs_checkpoint(trained, tmp_path, capsys):
+    from gmt_train.run_config import run_config_from_dict
+    from gmt_train.teacher import train_teacher
+
+    cfg, _ = trained
+    source = cfg.run_dir / "teacher_last.pt"
+    start = torch.load(source, weights_only=False)
+    d = {**cfg.to_dict(), "name": "continued", "out_dir": str(tmp_path), "init_checkpoint": str(source)}
+    more = train_teacher(run_config_from_dict({**d, "total_samples": start["samples"] + 32 * 16}, "test"), quiet=False)
+    assert more["iterations"] == start["iteration"] + 1 and more["samples"] == start["samples"] + 32 * 16
+    assert f"resumed {source}" in capsys.readouterr().out
+    assert torch.load(source, weights_only=False)["samples"] == start["samples"]  # the source is left as it was
+    assert (tmp_path / "continued" / "teacher_last.pt").exists()
+    missing = run_config_from_dict({**d, "name": "other", "init_checkpoint": str(tmp_path / "nope.pt")}, "test")
+    with pytest.raises(FileNotFoundError, match="init_checkpoint"):
+        train_teacher(missing, quiet=True)
+
+
+@pytest.mark.slow
 def test_student_loss_falls_and_export_parity(trained, tmp_path):
     import onnxruntime as ort
     from gmt_train.onnx_export import export_onnx, load_exportable

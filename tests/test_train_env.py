@@ -14,6 +14,7 @@ from gmt_train.env.rewards import compute_rewards
 from gmt_train.env.tracking_env import TrackingEnv
 from gmt_train.training_data import SHIPPED, load_training_motions
 
+from gmt_play import quat
 from gmt_play.motion.io import load_motion
 from gmt_play.motion.library import MotionState
 from gmt_play.obs import ObsBuilder, ObsContext
@@ -373,3 +374,27 @@ def test_root_drift_beyond_the_limit_ends_the_episode_as_a_tracking_failure(moti
     env._refresh_sensors(np.arange(4))
     info = env._evaluate()
     assert info.tracking_failed[:2].all() and not info.tracking_failed[2:].any()
+
+
+def _pitch(degrees: float) -> np.ndarray:
+    half = np.deg2rad(degrees) / 2
+    return np.array([np.cos(half), 0.0, np.sin(half), 0.0])
+
+
+def _bent_over(motion, degrees: float):
+    """The motion with its root pitched forward by `degrees` at every frame (a reference that bends over)."""
+    rot = quat.mul(np.broadcast_to(_pitch(degrees), motion.root_quat_wxyz.shape), motion.root_quat_wxyz)
+    return replace(motion, root_quat_wxyz=rot, name=f"{motion.name}_bent")
+
+
+def test_a_tilt_that_follows_the_reference_is_a_fall_only_with_the_absolute_rule(motions):
+    bent = [_bent_over(motions[0], 75.0)]
+    absolute = TrackingEnv(bent, quiet(2))
+    assert absolute._evaluate().fell.all()  # on the reference, 75 deg > 60 deg
+    relative = TrackingEnv(bent, replace(quiet(2), fall_tilt_over_reference_deg=20.0))
+    assert not relative._evaluate().fell.any()  # within the reference's own tilt + 20 deg
+    # env 0 pitched 30 deg further over than its reference: a fall under either rule
+    relative.qpos[0, 3:7] = quat.mul(_pitch(30.0), relative.qpos[0, 3:7].copy())
+    relative._refresh_sensors(np.arange(2))
+    fell = relative._evaluate().fell
+    assert fell[0] and not fell[1]

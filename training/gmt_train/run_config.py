@@ -86,6 +86,10 @@ class RunConfig:
     mirror: bool = False
     fps: float | None = None  # for CSV clips without one in their manifest
     total_samples: int = 20_000_000
+    # A teacher checkpoint (another run's teacher_last.pt) this run continues from while it has no
+    # checkpoint of its own: weights, optimiser, Adaptive Sampling state and the sample count carry
+    # over, so total_samples counts the teacher's samples from its start.
+    init_checkpoint: str | None = None
     checkpoint_every: int = 25  # iterations
     eval_every: int = 50
     eval_seconds: float = 10.0

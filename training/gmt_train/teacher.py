@@ -147,8 +147,11 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
     algo = PPO(model, cfg.ppo)
     ckpt = run / "teacher_last.pt"
     it, samples = 0, 0
-    if resume and ckpt.exists():
-        state = torch.load(ckpt, map_location=device(), weights_only=False)
+    start = ckpt if resume and ckpt.exists() else Path(cfg.init_checkpoint) if cfg.init_checkpoint else None
+    if start is not None:
+        if not start.exists():
+            raise FileNotFoundError(f"init_checkpoint: {start} does not exist")
+        state = torch.load(start, map_location=device(), weights_only=False)
         model.load_state_dict(state["model"])
         algo.load_optimizer(state["optimizer"], state["lr"])
         it, samples = state["iteration"], state["samples"]
@@ -156,7 +159,7 @@ def train_teacher(cfg: RunConfig, resume: bool = True, max_iterations: int | Non
         restored = env.restore_sampler(state["sampler"] if "sampler" in state else {"c": state["sampler_c"]})
         obs = env.get_observations()
         if not quiet:
-            print(f"resumed {ckpt} at iteration {it}, {samples / 1e6:.2f}M samples", flush=True)
+            print(f"resumed {start} at iteration {it}, {samples / 1e6:.2f}M samples", flush=True)
             if not restored:
                 print("warning: the checkpoint's Adaptive Sampling state does not fit this run's clips "
                       "(or predates saving it whole); the curriculum starts over", flush=True)  # fmt: skip

@@ -96,6 +96,10 @@ class EnvConfig:
     init_noise_root_xy: float = 0.02  # m
     fall_height: float = 0.3
     fall_tilt_deg: float = 60.0
+    # A torso tilt past fall_tilt_deg is a fall only beyond the reference torso's own tilt plus this
+    # many degrees (the runtime's FailureRule.tilt_over_reference), so clips that bend over train;
+    # None: past fall_tilt_deg is a fall whatever the reference does.
+    fall_tilt_over_reference_deg: float | None = None
     # End an episode when the root is this far (m, world x-y) from the reference's root; 0: never.
     max_root_drift: float = 0.0
     obs: ObsConfig = field(default_factory=ObsConfig)

@@ -16,9 +16,11 @@ import torch
 from mujoco import rollout
 
 from gmt_play import quat
+from gmt_play.metrics import tilt_angle
 from gmt_play.motion.library import MotionLib
 from gmt_play.motion.motion import Motion
 from gmt_play.robot.presets import get_preset
+from gmt_play.sim.reference import body_tables
 from gmt_train.env import observations as obs
 from gmt_train.env.adaptive_sampling import AdaptiveSampler
 from gmt_train.env.config import EnvConfig
@@ -53,6 +55,7 @@ class TrackingEnv(_VecEnvBase):
         m = self.pool.base
         self.lib = MotionLib(motions, self.robot)
         self.sampler = AdaptiveSampler(self.lib.durations, c.sampling, self.rng)
+        self._ref_tilt = self._reference_torso_tilt() if c.fall_tilt_over_reference_deg is not None else None
         self.num_envs = c.num_envs
         self.num_actions = 23
         self.device = device
@@ -97,6 +100,24 @@ class TrackingEnv(_VecEnvBase):
         self.episode_sums: dict[str, np.ndarray] = {}
         self.reset_envs(np.arange(n))
         self._obs = self._observations()
+
+    def _reference_torso_tilt(self) -> np.ndarray:
+        """The reference torso's tilt from vertical (rad) at every frame of the library, packed like
+        its frames: forward kinematics once per frame at start-up (~5 µs a frame)."""
+        torso = self.robot.model.body("torso_link").id
+        return np.concatenate([tilt_angle(body_tables(self.robot, m)[1][:, torso]) for m in self.lib.motions])
+
+    def _tilt_fell(self, torso_quat: np.ndarray) -> np.ndarray:
+        """Past fall_tilt_deg, and (with fall_tilt_over_reference_deg) past the reference's tilt plus
+        that margin too; the reference's tilt blended linearly between its two frames."""
+        c = self.cfg
+        up = quat.rotate(torso_quat, np.broadcast_to([0.0, 0.0, 1.0], (self.num_envs, 3)))
+        over = up[:, 2] < np.cos(np.deg2rad(c.fall_tilt_deg))
+        if self._ref_tilt is None or c.fall_tilt_over_reference_deg is None or not over.any():
+            return over
+        i0, i1, a = self.lib.frame_index(self.clip, self.motion_time, loop=False)
+        ref = self._ref_tilt[i0] + a * (self._ref_tilt[i1] - self._ref_tilt[i0])
+        return over & (tilt_angle(torso_quat) > ref + np.deg2rad(c.fall_tilt_over_reference_deg))
 
     # -- state access ------------------------------------------------------------------------------
 
@@ -264,8 +285,7 @@ class TrackingEnv(_VecEnvBase):
             qdd=(qd - self.prev_qd) / c.control_dt, action=self.last_action, prev_action=self.prev_action,
             q_soft_limits=self.soft_jrange, root_xy=self.qpos[:, :2], ref_root_xy=ref.root_pos[:, :2],
         )  # fmt: skip
-        torso_up = quat.rotate(self.sensor("torso_quat"), np.broadcast_to([0.0, 0.0, 1.0], (self.num_envs, 3)))
-        fell = (self.qpos[:, 2] < c.fall_height) | (torso_up[:, 2] < np.cos(np.deg2rad(c.fall_tilt_deg)))
+        fell = (self.qpos[:, 2] < c.fall_height) | self._tilt_fell(self.sensor("torso_quat"))
         fell |= ~np.all(np.isfinite(self.state), axis=1)
         tracking_failed = key_err.max(axis=1) > self.sampler.thresholds(self.sub)
         if c.max_root_drift > 0:
