@@ -144,6 +144,15 @@ class PlainSimulator(Simulator):
         foot_vel = np.zeros((2, 6))
         for i, b in enumerate(self._foot_ids):
             mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, b, foot_vel[i], 0)
+        # What the record's foot speed, contact and yaw rate must come out as (compared in _run_both)...
+        self.derived = {"foot_speed": np.linalg.norm(foot_vel[:, 3:5], axis=-1),
+                        "foot_contact": d.xpos[self._feet, 2] < 0.06,
+                        "yaw_rate": _world_yaw_rate(d.qpos[3:7], d.qvel[3:6])}  # fmt: skip
+        # ...and what it keeps to compute them from, read field by field
+        pieces = [d.qpos[3:7], d.qvel[3:6]]
+        for b in self._foot_ids:
+            root = m.body_rootid[b]
+            pieces += [d.cvel[b, :5], d.xipos[b], d.subtree_com[root], d.xpos[b, 2:]]
         cols = self._ref_record_cols
         return StepRecord(
             time=(self.step_count - 1) * self.control_dt, motion_time=ctx.time, qpos=qpos, qvel=qvel,
@@ -154,10 +163,8 @@ class PlainSimulator(Simulator):
             ref_root_quat=np.array(ref.root_quat_wxyz[0], dtype=np.float64),
             ref_lin_vel=np.array(ref.root_lin_vel[0], dtype=np.float64),
             ref_yaw_rate=float(ref.root_ang_vel[0][2]), ref_key_body=np.array(ref.key_body_pos[0], dtype=np.float64),
-            key_body=ctx.key_body_pos, root_lin_vel=ctx.root_lin_vel,
-            yaw_rate=_world_yaw_rate(d.qpos[3:7], d.qvel[3:6]), torque=torque,
-            foot_speed=np.linalg.norm(foot_vel[:, 3:5], axis=-1), foot_contact=d.xpos[self._feet, 2] < 0.06,
-            target=target,
+            key_body=ctx.key_body_pos, root_lin_vel=ctx.root_lin_vel, torque=torque,
+            kinematics=np.concatenate(pieces), target=target,
         )  # fmt: skip
 
     def check(self, rec: StepRecord) -> str | None:
@@ -206,6 +213,8 @@ def _run_both(make, steps: int, start_time: float = 0.0, push_at: int | None = N
         a, b = fast.step(), plain.step()
         for f in fields(StepRecord):
             _same(getattr(a, f.name), getattr(b, f.name), f"step {k}: {f.name}")
+        for name, value in plain.derived.items():
+            _same(getattr(a, name), value, f"step {k}: {name}")
         ra, rb = fast.check(a), plain.check(b)
         assert ra == rb, (k, ra, rb)
         reasons.add(ra)
@@ -398,3 +407,14 @@ def test_check_decides_as_the_rule_near_every_bound(gmt_onnx):
         assert reason == plain.check(r), (k, case)
         reasons.add(reason.split(":")[0] + ":" + reason.split(":")[1][:6] if reason else None)
     assert len(reasons) >= 7, reasons  # every outcome was reached: none, each fall, tracking, each divergence
+
+
+def test_an_episodes_stacked_foot_and_yaw_values_are_its_records(gmt_onnx):
+    sim = _lib_maker(gmt_onnx, SimOptions())(Simulator)
+    sim.reset()
+    ep = sim.run(steps=60)
+    for name in ("foot_speed", "foot_contact", "yaw_rate"):
+        whole = ep.stack(name)
+        each = np.array([getattr(r, name) for r in ep.records])
+        assert whole.dtype == each.dtype and whole.tobytes() == each.tobytes(), name
+    assert ep.stack("foot_contact").any() and ep.stack("foot_speed").shape == (len(ep.records), 2)

@@ -60,7 +60,9 @@ _STATE_FIELDS = [f.name for f in fields(MotionState)]
 
 @dataclass
 class StepRecord:
-    """Everything one policy step produced (see `gmt-play play --dump`)."""
+    """Everything one policy step produced (see `gmt-play play --dump`). The feet's speed and contact
+    and the world yaw rate are computed from `kinematics` when first asked for (for a whole episode at
+    once by `Episode.stack`), not inside the step."""
 
     time: float
     motion_time: float
@@ -79,11 +81,32 @@ class StepRecord:
     ref_key_body: np.ndarray
     key_body: np.ndarray
     root_lin_vel: np.ndarray  # world
-    yaw_rate: float
     torque: np.ndarray  # applied joint torque at the end of the control period
-    foot_speed: np.ndarray  # (2,) horizontal speed of each foot
-    foot_contact: np.ndarray  # (2,) bool
+    # (31,) after the physics step: the root's quaternion and body-frame angular velocity, then per
+    # foot its spatial velocity (angular, linear x and y), centre of mass, its subtree's centre of mass
+    # and its origin's height (see _foot_pieces); what foot_speed, foot_contact and yaw_rate come from
+    kinematics: np.ndarray
     target: np.ndarray | None = None  # the command sent, joint_names order: PD target (or torque, control = "torque")
+
+    @functools.cached_property
+    def _derived(self) -> tuple[np.ndarray, np.ndarray, float]:
+        speed, contact, yaw = _feet_and_yaw(self.kinematics[None])
+        return speed[0], contact[0], float(yaw[0])
+
+    @property
+    def foot_speed(self) -> np.ndarray:
+        """(2,) horizontal speed of each foot (m/s)."""
+        return self._derived[0]
+
+    @property
+    def foot_contact(self) -> np.ndarray:
+        """(2,) bool: the ankle-roll origin below 6 cm (it sits ~4 cm above the sole)."""
+        return self._derived[1]
+
+    @property
+    def yaw_rate(self) -> float:
+        """The root's world yaw rate (rad/s)."""
+        return self._derived[2]
 
 
 @dataclass
@@ -98,6 +121,9 @@ class Episode:
         return min(1.0, len(self.records) / max(self.planned_steps, 1))
 
     def stack(self, key: str) -> np.ndarray:
+        if key in _DERIVED and self.records:  # the whole episode in one pass, the same values as each record's
+            speed, contact, yaw = _feet_and_yaw(np.stack([r.kinematics for r in self.records]))
+            return {"foot_speed": speed, "foot_contact": contact, "yaw_rate": yaw}[key]
         return np.stack([getattr(r, key) for r in self.records])
 
 
@@ -428,31 +454,8 @@ class Simulator:
         self.last_record = rec
         return rec
 
-    def _step_metrics(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """Horizontal speed of each foot, whether it is in contact (ankle-roll origin below 6 cm: it
-        sits ~4 cm above the sole) and the world yaw rate, after the physics step: one gather, then
-        floats. A foot's velocity is mj_objectVelocity's for the body (flg_local = 0): its spatial
-        velocity cvel, at the subtree's centre of mass, moved to the body's centre of mass by
-        v - (xipos - com) x w, the same operations in the same order; the speed is sqrt(vx*vx + vy*vy)."""
-        # the root's quaternion and body-frame angular velocity; per foot (see _foot_pieces): angular and
-        # linear velocity, centre of mass, subtree centre of mass, origin height
-        (w, x, y, z, v0, v1, v2,
-         aw0, aw1, aw2, al0, al1, ap0, ap1, ap2, ac0, ac1, ac2, a_height,
-         bw0, bw1, bw2, bl0, bl1, bp0, bp1, bp2, bc0, bc1, bc2, b_height) = self._metrics_gather().tolist()  # fmt: skip
-        # each foot: v = l - (p - c) x w, written out
-        d0, d1, d2 = ap0 - ac0, ap1 - ac1, ap2 - ac2
-        avx, avy = al0 - (d1 * aw2 - d2 * aw1), al1 - (d2 * aw0 - d0 * aw2)
-        d0, d1, d2 = bp0 - bc0, bp1 - bc1, bp2 - bc2
-        bvx, bvy = bl0 - (d1 * bw2 - d2 * bw1), bl1 - (d2 * bw0 - d0 * bw2)
-        speed = np.array([math.sqrt(avx * avx + avy * avy), math.sqrt(bvx * bvx + bvy * bvy)])
-        contact = np.array([a_height < 0.06, b_height < 0.06])
-        # _yaw_rate, written out: z of the root's body-frame angular velocity (v) rotated by its quaternion
-        t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
-        return speed, contact, v2 + w * t2 + (x * t1 - y * t0)
-
     def _record(self, ctx: ObsContext, qpos, qvel, obs, action, gating, target, torque) -> StepRecord:
         ref = ctx.ref_state((0,))
-        foot_speed, foot_contact, yaw_rate = self._step_metrics()
         q, pos, rot, vel, cols = (
             ref.joint_pos,
             ref.root_pos,
@@ -485,10 +488,8 @@ class Simulator:
             ref.key_body_pos[0].astype(np.float64),  # ref_key_body
             ctx.key_body_pos,  # pyright: ignore[reportArgumentType] (key_body: set by _context)
             ctx.root_lin_vel,
-            yaw_rate,
             torque,
-            foot_speed,
-            foot_contact,
+            self._metrics_gather(),  # kinematics
             target,
         )
 
@@ -620,6 +621,27 @@ class Simulator:
 
 
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+_DERIVED = ("foot_speed", "foot_contact", "yaw_rate")
+
+
+def _feet_and_yaw(k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of StepRecord.kinematics (N, 31): each foot's horizontal speed, whether it is in contact
+    (origin below 6 cm) and the world yaw rate. A foot's velocity is mj_objectVelocity's for the body
+    (flg_local = 0): its spatial velocity cvel, at the subtree's centre of mass, moved to the body's
+    centre of mass by v - (xipos - com) x w, the same operations in the same order; the speed is
+    sqrt(vx*vx + vy*vy). The yaw rate is z of the body-frame angular velocity rotated by the root's
+    quaternion (quat.rotate's operations). Elementwise, so a row gives the same bits alone or in a batch."""
+    w, x, y, z, v0, v1, v2 = k[:, 0], k[:, 1], k[:, 2], k[:, 3], k[:, 4], k[:, 5], k[:, 6]
+    speeds, heights = [], []
+    for f in (7, 19):  # each foot: angular (3), linear x y (2), centre of mass (3), subtree com (3), height
+        w0, w1, w2, l0, l1 = k[:, f], k[:, f + 1], k[:, f + 2], k[:, f + 3], k[:, f + 4]
+        d0, d1, d2 = k[:, f + 5] - k[:, f + 8], k[:, f + 6] - k[:, f + 9], k[:, f + 7] - k[:, f + 10]
+        vx, vy = l0 - (d1 * w2 - d2 * w1), l1 - (d2 * w0 - d0 * w2)
+        speeds.append(np.sqrt(vx * vx + vy * vy))
+        heights.append(k[:, f + 11])
+    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
+    return np.stack(speeds, axis=1), np.stack(heights, axis=1) < 0.06, v2 + w * t2 + (x * t1 - y * t0)
+
 
 # Small helpers for the per-step bookkeeping, where numpy's Python-level wrappers (np.clip,
 # np.linalg.norm, quat.rotate on one vector) cost more than the arithmetic. Each computes exactly
