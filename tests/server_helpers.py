@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def gating_policy(folder: Path, experts: int = 3, name: str = "moe_test") -> Path:
-    """A GMT-official-sized ONNX policy with a gating output and gmt-play metadata (zero actions)."""
+def gating_policy(folder: Path, experts: int = 3, name: str = "moe_test", action: float = 0.0) -> Path:
+    """A GMT-official-sized ONNX policy with a gating output and gmt-play metadata; every action is
+    `action` (zero: the robot holds its default pose until it tips over)."""
     import torch
 
     from gmt_play.obs import GMT_OFFICIAL
@@ -20,7 +21,7 @@ def gating_policy(folder: Path, experts: int = 3, name: str = "moe_test") -> Pat
             self.gate = torch.nn.Linear(2154, experts)
 
         def forward(self, obs):
-            return self.body(obs) * 0.0, torch.softmax(self.gate(obs), dim=-1)
+            return self.body(obs) * 0.0 + action, torch.softmax(self.gate(obs), dim=-1)
 
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}.onnx"

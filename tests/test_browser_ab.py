@@ -1,6 +1,7 @@
 """A/B mode, deep links and the expert-atlas link in a real browser: `gmt-play serve` in a
 subprocess, Debian's chromium driven by Playwright (never a downloaded browser), two generated MoE
-test policies (zero actions: they tip over after ~1.5 s of simulated time, then lie still).
+test policies (constant actions, zero for A: they tip over after ~1.5 s of simulated time, then lie
+still).
 
 The page is opened through a deep link (`?motion=...&t=...`); A/B mode is turned on, the 3D view
 must show B's tint (orange: no other part of the scene has it) and the labels' legend, the error and
@@ -42,7 +43,9 @@ def server(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("playground-ab")
     policies = tmp / "policies"
     gating_policy(policies, experts=3, name="moe_test")
-    gating_policy(policies, experts=4, name="other_moe")  # another gate: B's lines differ from A's
+    # another gate and another pose, so that B's gating and error lines differ from A's (with the
+    # same actions both robots fall alike and B's error line covers A's)
+    gating_policy(policies, experts=4, name="other_moe", action=0.1)
     (policies / "moe_test.atlas").mkdir()
     (policies / "moe_test.atlas" / "index.html").write_text(f"<html><body><h1>{ATLAS_TEXT}</h1></body></html>")
     with serve(tmp, "--policies", str(policies), "--max-sessions", "1") as (url, health):
@@ -138,8 +141,9 @@ def test_ab_mode_shows_two_robots_and_both_plot_series_then_turns_off(page):
     # both series in the error and gating plots (B's gate has 4 experts, A's 3)
     for canvas in ("plot-E_mpkpe", "plot-global_mpkpe", "gating-plot"):
         _wait(page, "id => document.getElementById(id).dataset.series === 'A,B'", arg=canvas)
-    assert _canvas_colour_count(page, "plot-E_mpkpe", B_RGB) > 20
-    assert _canvas_colour_count(page, "plot-E_mpkpe", (37, 99, 235)) > 20  # A's line in A's tint
+    b_px, a_px = (_canvas_colour_count(page, "plot-E_mpkpe", rgb) for rgb in (B_RGB, (37, 99, 235)))
+    print(f"error plot pixels in B's tint {b_px}, in A's {a_px}")
+    assert b_px > 20 and a_px > 20  # each line in its side's tint
     assert not page.locator("#errors-ab-legend").is_hidden() and "B other_moe" in text(page, "#errors-ab-legend")
     assert not page.locator("#gating-ab-legend").is_hidden()
     assert re.fullmatch(r"B \d+(\.\d+)?", text(page, "#err-b-E_mpkpe")), text(page, "#err-b-E_mpkpe")
