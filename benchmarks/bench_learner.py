@@ -19,6 +19,7 @@ import argparse
 import csv
 import json
 import multiprocessing as mp
+import os
 import statistics
 import sys
 import tempfile
@@ -27,6 +28,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "training"))
+# What `gmt-train` sets before torch is imported (gmt_train/cli.py): idle OpenMP threads sleep instead
+# of spinning on the cores MuJoCo's rollout threads need; an explicit OMP_WAIT_POLICY wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _spin(seconds: float) -> None:
