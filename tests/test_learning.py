@@ -83,6 +83,27 @@ def test_a_run_continues_from_another_runs_checkpoint(trained, tmp_path, capsys)
 
 
 @pytest.mark.slow
+def test_evaluate_command_scores_a_checkpoint_on_the_configs_clips(trained, tmp_path, capsys):
+    from gmt_train.cli import main
+
+    cfg, _ = trained
+    config = tmp_path / "run.json"
+    config.write_text(json.dumps({**cfg.to_dict(), "holdout": ["wave"]}))
+    ckpt = str(cfg.run_dir / "teacher_last.pt")
+    assert main(["evaluate", ckpt, "--config", str(config), "--seconds", "1", "--rollouts", "2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["split"], r["group"], r["rollouts"]) for r in rows] == [
+        ("train", "teacher", 2),
+        ("holdout", "teacher", 2),
+    ]
+    assert [c["clip"] for c in rows[1]["per_clip"]] == ["wave"] and rows[0]["clips"] >= 2
+    for r in rows:
+        assert 0 <= r["aggregate"]["completion"] <= 1 and r["aggregate"]["E_mpkpe"] >= 0
+    assert main(["evaluate", str(tmp_path / "nope.pt"), "--config", str(config)]) == 2
+    assert "nope.pt: no such checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_student_loss_falls_and_export_parity(trained, tmp_path):
     import onnxruntime as ort
     from gmt_train.onnx_export import export_onnx, load_exportable

@@ -14,6 +14,7 @@ TRAIN_EXTRA = frozenset({"torch", "tensorboard", "ray", "rsl_rl", "tensordict"})
 def build_parser() -> argparse.ArgumentParser:
     from gmt_train import (
         ablation,
+        checkpoint_eval,
         curves,
         data_curation,
         env_bench,
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         data_curation.register,
         teacher.register,
         student.register,
+        checkpoint_eval.register,
         ablation.register,
         speed_study.register,
         curves.register,
