@@ -92,6 +92,6 @@ def test_the_command_line_registers_every_command_without_loading_torch():
             "sub = next(a for a in p._actions if a.__class__.__name__ == '_SubParsersAction'); "
             "print(list(sub.choices), 'torch' in sys.modules, 'mujoco' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    commands = ["bench", "curate", "teacher", "student", "ablate", "ablate-summary", "speed-study", "plot", "card",
-                "export"]  # fmt: skip
+    commands = ["bench", "curate", "teacher", "student", "evaluate", "ablate", "ablate-summary", "speed-study", "plot",
+                "card", "export"]  # fmt: skip
     assert out == f"{commands} False False"
