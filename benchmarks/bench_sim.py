@@ -118,7 +118,6 @@ class PartTimer:
 
 
 def _wrap_parts(sim, timer: PartTimer) -> None:
-    import gmt_play.sim.loop as loop_module
     from gmt_play.obs.context import ObsContext
 
     timer.wrap(sim.imu, "read", "IMU")
@@ -143,7 +142,6 @@ def _wrap_parts(sim, timer: PartTimer) -> None:
     for name in ("_foot_state", "_step_metrics"):
         if hasattr(sim, name):
             timer.wrap(sim, name, "per-step metrics")
-    timer.wrap(loop_module, "_world_yaw_rate", "per-step metrics")
     timer.wrap(sim, "_maybe_push", "other Python")
     timer.wrap(sim, "check", "failure check")
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from conftest import shared_path
 from runtime_helpers import FnPolicy, walking_motion
-from test_obs_fastpath import PlainBuilder
+from test_obs_fastpath import PlainBuilder, _rotate
 
 from gmt_play.metrics import FailureRule, failure_reason, local_key_bodies
 from gmt_play.motion.library import MotionLib
@@ -26,7 +26,7 @@ from gmt_play.obs import GMT_OFFICIAL
 from gmt_play.policy.base import PolicyOutput
 from gmt_play.policy.config import from_preset
 from gmt_play.policy.load import LoadedPolicy, load_policy
-from gmt_play.sim.loop import QUERY_AHEAD, Simulator, StepRecord, _world_yaw_rate, build_robot
+from gmt_play.sim.loop import QUERY_AHEAD, Simulator, StepRecord, build_robot
 from gmt_play.sim.options import Push, SimOptions
 from gmt_play.sim.reference import BakedReference, LibReference
 
@@ -147,7 +147,7 @@ class PlainSimulator(Simulator):
         # What the record's foot speed, contact and yaw rate must come out as (compared in _run_both)...
         self.derived = {"foot_speed": np.linalg.norm(foot_vel[:, 3:5], axis=-1),
                         "foot_contact": d.xpos[self._feet, 2] < 0.06,
-                        "yaw_rate": _world_yaw_rate(d.qpos[3:7], d.qvel[3:6])}  # fmt: skip
+                        "yaw_rate": float(_rotate(d.qpos[3:7], d.qvel[3:6])[2])}  # fmt: skip
         # ...and what it keeps to compute them from, read field by field
         pieces = [d.qpos[3:7], d.qvel[3:6]]
         for b in self._foot_ids:

@@ -20,7 +20,7 @@ from gmt_play.metrics import tilt_angle
 from gmt_play.motion.library import MotionLib
 from gmt_play.obs import BUILTIN_SPECS, TERMS, ObsBuilder, ObsContext
 from gmt_play.obs.spec import HistoryGroup, ObsSpec, ReferenceGroup, TermSpec
-from gmt_play.sim.loop import _world_yaw_rate
+from gmt_play.sim.loop import _feet_and_yaw
 from gmt_play.sim.reference import LibReference
 
 NJ = 23
@@ -370,7 +370,9 @@ def test_step_record_yaw_rates_are_the_rotations_they_replace():
     rng = np.random.default_rng(9)
     for _ in range(500):
         q, v = _unit(rng), rng.normal(size=3) * 3
-        assert _world_yaw_rate(q, v) == float(_rotate(q, v)[2])
+        kinematics = np.zeros((1, 31))
+        kinematics[0, :4], kinematics[0, 4:7] = q, v  # the root's quaternion and body-frame angular velocity
+        assert float(_feet_and_yaw(kinematics)[2][0]) == float(_rotate(q, v)[2])
         # the reference's yaw rate: its angular velocity in its heading frame, z
         for dtype in (np.float32, np.float64):
             qr, vr = q.astype(dtype), v.astype(dtype)

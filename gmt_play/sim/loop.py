@@ -682,17 +682,6 @@ def _local_key_error_bound(rec: StepRecord, root: list[float]) -> float:
     return math.sqrt(total / len(robot))
 
 
-def _yaw_rate(w: float, x: float, y: float, z: float, v0: float, v1: float, v2: float) -> float:
-    """z of quat.rotate((w, x, y, z), v), on floats: v + w t + u x t with t = 2 u x v."""
-    t0, t1, t2 = 2.0 * (y * v2 - z * v1), 2.0 * (z * v0 - x * v2), 2.0 * (x * v1 - y * v0)
-    return v2 + w * t2 + (x * t1 - y * t0)
-
-
-def _world_yaw_rate(q: np.ndarray, body_rate: np.ndarray) -> float:
-    """z of quat.rotate(q, body_rate): the free joint's body-frame angular velocity in the world, on floats."""
-    return _yaw_rate(*q.tolist(), *body_rate.tolist())
-
-
 def _foot_pieces(d: mujoco.MjData, body: int, root: int) -> list[tuple[np.ndarray, Sequence[int]]]:
     """What _step_metrics reads of one foot: its spatial velocity (angular, then x and y of linear),
     its centre of mass, the centre of mass of its subtree's root and the height of its origin."""

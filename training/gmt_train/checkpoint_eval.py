@@ -19,14 +19,14 @@ def load_checkpoint(path: Path):
     import torch
 
     from gmt_train.networks import ModelConfig, Student
-    from gmt_train.student import load_teacher
+    from gmt_train.student import teacher_from_state
     from gmt_train.teacher import device
 
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such checkpoint")
     state = torch.load(path, map_location=device(), weights_only=False)
     if "sampler" in state or "sampler_c" in state:
-        model, _, meta = load_teacher(path)
+        model, _, meta = teacher_from_state(state)
         return model.mean, "teacher", meta["samples"]
     student = Student(ModelConfig.from_dict(state["model_config"])).to(device())
     student.load_state_dict(state["model"])

@@ -22,10 +22,14 @@ def load_teacher(path: Path) -> tuple[ActorCritic, ModelConfig, dict]:
     """The teacher, its model config, and where its run stood (iteration, samples)."""
     import torch
 
+    return teacher_from_state(torch.load(path, map_location=device(), weights_only=False))
+
+
+def teacher_from_state(state: dict) -> tuple[ActorCritic, ModelConfig, dict]:
+    """load_teacher on a checkpoint already read."""
     from gmt_train.networks import ModelConfig
     from gmt_train.ppo import ActorCritic
 
-    state = torch.load(path, map_location=device(), weights_only=False)
     meta = {"iteration": int(state.get("iteration", 0)), "samples": int(state.get("samples", 0))}
     mcfg = ModelConfig.from_dict(state["model_config"])
     model = ActorCritic(mcfg, mcfg).to(device())

@@ -113,11 +113,12 @@ class TrackingEnv(_VecEnvBase):
         c = self.cfg
         up = quat.rotate(torso_quat, np.broadcast_to([0.0, 0.0, 1.0], (self.num_envs, 3)))
         over = up[:, 2] < np.cos(np.deg2rad(c.fall_tilt_deg))
-        if self._ref_tilt is None or c.fall_tilt_over_reference_deg is None or not over.any():
+        margin = c.fall_tilt_over_reference_deg
+        if self._ref_tilt is None or margin is None or not over.any():
             return over
         i0, i1, a = self.lib.frame_index(self.clip, self.motion_time, loop=False)
         ref = self._ref_tilt[i0] + a * (self._ref_tilt[i1] - self._ref_tilt[i0])
-        return over & (tilt_angle(torso_quat) > ref + np.deg2rad(c.fall_tilt_over_reference_deg))
+        return over & (tilt_angle(torso_quat) > ref + np.deg2rad(margin))
 
     # -- state access ------------------------------------------------------------------------------
 
